@@ -10,6 +10,13 @@ from water_tank_sim import octree
 from water_tank_sim.octree import brute_force_pairs, neighbor_csr, pairs
 
 
+@pytest.fixture(autouse=True, params=['grid', 'tree'])
+def search_path(request, monkeypatch):
+    """Every test runs on both paths: the uniform cell grid (near-uniform radii) and the tree."""
+    monkeypatch.setattr(octree, 'GRID', request.param == 'grid')
+    return request.param
+
+
 def _check(pos, radius, n, extra=0.0, **box):
     """Assert pairs() and neighbor_csr() both agree exactly with the brute-force reference."""
     bi, bj = brute_force_pairs(pos, radius, n, extra)
@@ -246,3 +253,43 @@ def test_deterministic_across_calls_and_threads():
         np.testing.assert_array_equal(first[0], other[0])
         np.testing.assert_array_equal(first[1], other[1])
     assert first[1].size > 0
+
+
+def test_unsorted_pairs_same_set_and_deterministic(search_path):
+    """sort=False: the same pair set in an order that repeats exactly, on 1 thread or all."""
+    rng = np.random.default_rng(12)
+    n = 30_000
+    pos = rng.random((n, 3))
+    radius = np.full(n, 0.01)
+    radius[::7] = 0.0112  # near-uniform: still the grid
+    ref = pairs(pos, radius, n, extra=0.001)
+    got = pairs(pos, radius, n, extra=0.001, sort=False)
+    order = np.lexsort((got[1], got[0]))
+    np.testing.assert_array_equal(got[0][order], ref[0])
+    np.testing.assert_array_equal(got[1][order], ref[1])
+    assert np.all(got[0] < got[1])
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        single = pairs(pos, radius, n, extra=0.001, sort=False)
+    finally:
+        numba.set_num_threads(threads)
+    np.testing.assert_array_equal(got[0], single[0])
+    np.testing.assert_array_equal(got[1], single[1])
+
+
+def test_grid_used_for_uniform_radii(monkeypatch):
+    """The dispatch: uniform radii take the grid, a few huge particles the tree."""
+    calls = []
+    real = octree.cellgrid.grid_pairs
+    monkeypatch.setattr(octree.cellgrid, 'grid_pairs',
+                        lambda *a, **k: calls.append(1) or real(*a, **k))
+    rng = np.random.default_rng(13)
+    pos = rng.random((3000, 3))
+    radius = np.full(3000, 0.04)  # ~5 particles per cell: dense enough for the grid
+    pairs(pos, radius, 3000)
+    used_uniform = bool(calls) == octree.GRID
+    calls.clear()
+    radius[:3] = 0.2
+    pairs(pos, radius, 3000)
+    assert used_uniform and not calls

@@ -42,6 +42,8 @@ import operator
 import numba as nb
 import numpy as np
 
+from . import cellgrid
+
 _BITS = 21                      # bits per axis of the quantised coordinates
 _QMAX = (1 << _BITS) - 1        # largest quantised coordinate
 _FINEST = _BITS - 1             # finest level a particle is assigned to (cells >= 2 units)
@@ -53,6 +55,9 @@ _DENSE_PER_PARTICLE = 4         # ... this many keys per particle (bounds its me
 _SPAN = 4                       # cells per axis when a coarse group searches a finer level
 _RANK_SORT = 16                 # rows up to this long are sorted by rank placement
 _PRUNE_RUN = 16                 # runs longer than this are tested against each particle's reach
+# Near-uniform radii go to the single-level cell grid (cellgrid.py), 1.5-3x faster than the
+# general tree for that case; False forces the tree (tests run both).
+GRID = True
 
 
 @nb.njit(cache=True)
@@ -582,11 +587,33 @@ def _build(p, r, n, extra, lo, scale, rmin):
             dtab, doff, extra, scale)
 
 
+def _grid_plan(p, r, n, extra, lo, hi, rmin):
+    """The uniform grid's (cs, dims) when the radii are near-uniform and the box is not too
+    sparse for a dense cell table; else None (the multi-level octree)."""
+    if n < 2 or not GRID:
+        return None
+    dmin = 2.0 * rmin + extra
+    dmax = 2.0 * float(r.max()) + extra
+    if not dmax <= cellgrid.GRID_RADIUS_RATIO * dmin:
+        return None
+    top = p.max(axis=0) if hi is None else np.maximum(np.asarray(hi, np.float64), lo)
+    plan = cellgrid.grid_dims(lo, top, dmax, n)
+    return None if plan is None else (lo, *plan)
+
+
 def _csr(pos, radius, n, extra, lo, hi, upper):
     """Shared driver of neighbor_csr (upper=False) and pairs (upper=True)."""
     p, r, n, extra, lo, scale, rmin = _prepare(pos, radius, n, extra, lo, hi)
     if n < 2:
         return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
+    plan = _grid_plan(p, r, n, extra, lo, hi, rmin)
+    if plan is not None:
+        if upper:
+            pi, pj = cellgrid.grid_pairs(p, r, extra, *plan, sort=True)
+            start = np.zeros(n + 1, np.int64)
+            np.cumsum(np.bincount(pi, minlength=n), out=start[1:])
+            return start, pj
+        return cellgrid.grid_csr(p, r, extra, *plan)
     tree = _build(p, r, n, extra, lo, scale, rmin)
     sidx = tree[4]
     ptr = np.zeros(n, np.int64)
@@ -627,14 +654,20 @@ def neighbor_csr(pos, radius, n, extra=0.0, lo=None, hi=None):
     return _csr(pos, radius, n, extra, lo, hi, False)
 
 
-def pairs(pos, radius, n, extra=0.0, lo=None, hi=None):
+def pairs(pos, radius, n, extra=0.0, lo=None, hi=None, sort=True):
     """Unique pairs (i < j) with the same criterion: (pi, pj) int64 arrays, sorted by (i, j).
 
-    Args and Raises are as for neighbor_csr.
+    Args and Raises are as for neighbor_csr; with ``sort=False`` the pairs come in the
+    search's own deterministic order (same set, same order for the same input, any thread
+    count), which saves the sort when the caller reorders them anyway.
 
     Returns:
-        (pi, pj): (m,) int64 arrays with pi < pj, lexicographically sorted.
+        (pi, pj): (m,) int64 arrays with pi < pj, lexicographically sorted (when ``sort``).
     """
+    p, r, m, ex, box_lo, _, rmin = _prepare(pos, radius, n, extra, lo, hi)
+    plan = _grid_plan(p, r, m, ex, box_lo, hi, rmin)
+    if plan is not None:
+        return cellgrid.grid_pairs(p, r, ex, *plan, sort=sort)
     start, nbr = _csr(pos, radius, n, extra, lo, hi, True)
     n = start.shape[0] - 1
     pi = np.repeat(np.arange(n, dtype=np.int64), np.diff(start))

@@ -1,0 +1,259 @@
+"""Uniform cell grid: the neighbour search when every particle has (nearly) the same radius."""
+# Method
+# ------
+# This is the octree's single-level case (octree.py dispatches here when the largest search
+# diameter 2 r_max + extra is within GRID_RADIUS_RATIO of the smallest), done without the
+# multi-level machinery: cells of edge cs >= 2 r_max + extra over the points' bounding box,
+# cell index k = (cz * ny + cy) * nx + cx (x fastest), a counting sort of the particles by k
+# (stable: ties keep the index order, so the result is deterministic) into contiguous copies of
+# positions and radii, and a dense table of each cell's first sorted particle.
+#
+# Pairs are found once each, from the lower end of a half shell: sorted particle a tests the
+# later particles of its own cell and of the cell at +x (one contiguous run, because x is the
+# fastest index), and the three x-adjacent cells of each of the rows (dy, dz) = (+1, 0),
+# (-1, +1), (0, +1), (+1, +1) (one contiguous run each). Five runs, ~half the 27-cell
+# candidates, every candidate read from memory that the sort made contiguous.
+#
+# Output: a count pass sizes each particle's run of pairs, a fill pass writes them (both
+# parallel over particles, each writing only its own slots: the result does not depend on the
+# thread count). The candidate test is the brute force's float expression, so the pair set is
+# identical to it. Order: the grid's (deterministic) order, or sorted by (i, j) on request.
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+# The grid is used when (2 r_max + extra) <= GRID_RADIUS_RATIO * (2 r_min + extra): cells sized
+# for the largest particle then hold at most ~2x the candidates the smallest would need.
+GRID_RADIUS_RATIO = 1.26
+# Cells beyond this many per particle (a sparse or clustered cloud in a big box) are not worth
+# a dense table; the octree handles those.
+GRID_CELLS_PER_PARTICLE = 8
+_CELL_SLACK = 1.0 + 1e-9  # cell edge over the search diameter: float rounding of floor()
+
+
+@nb.njit(cache=True, parallel=True, error_model='numpy')
+def _cell_index(p, lo, inv_cs, nx, ny, nz, key):
+    for i in nb.prange(p.shape[0]):
+        cx = min(max(np.int64((p[i, 0] - lo[0]) * inv_cs), 0), nx - 1)
+        cy = min(max(np.int64((p[i, 1] - lo[1]) * inv_cs), 0), ny - 1)
+        cz = min(max(np.int64((p[i, 2] - lo[2]) * inv_cs), 0), nz - 1)
+        key[i] = (cz * ny + cy) * nx + cx
+
+
+@nb.njit(cache=True, error_model='numpy')
+def _counting_sort(key, ncell, p, r, cstart, sidx, skey, sp, sr):
+    """Stable counting sort by cell: cstart (ncell + 2,) first sorted index per cell (with a
+    sentinel cell past the end), sidx the original index of each sorted slot."""
+    cstart[:] = 0
+    n = key.shape[0]
+    for i in range(n):
+        cstart[key[i] + 1] += 1
+    for k in range(ncell + 1):
+        cstart[k + 1] += cstart[k]
+    fill = cstart[:ncell].copy()
+    for i in range(n):
+        k = key[i]
+        s = fill[k]
+        fill[k] = s + 1
+        sidx[s] = i
+        skey[s] = k
+        sp[s, 0] = p[i, 0]
+        sp[s, 1] = p[i, 1]
+        sp[s, 2] = p[i, 2]
+        sr[s] = r[i]
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _run(a, b0, b1, sp, sr, extra, fill, sidx, out_i, out_j, o):
+    """Test sorted particle a against sorted slots [b0, b1); count (fill False) or write.
+
+    The count loop vectorises (a sum of comparisons); the fill loop cannot (a conditional
+    store: a branch-free store to a shared spare slot was 10x slower on 2 threads)."""
+    xa = sp[a, 0]
+    ya = sp[a, 1]
+    za = sp[a, 2]
+    ra = sr[a]
+    if fill:
+        ia = sidx[a]
+        for b in range(b0, b1):
+            dx = xa - sp[b, 0]
+            dy = ya - sp[b, 1]
+            dz = za - sp[b, 2]
+            rr = ra + sr[b] + extra
+            if dx * dx + dy * dy + dz * dz < rr * rr:
+                jb = sidx[b]
+                out_i[o] = min(ia, jb)
+                out_j[o] = max(ia, jb)
+                o += 1
+    else:
+        for b in range(b0, b1):
+            dx = xa - sp[b, 0]
+            dy = ya - sp[b, 1]
+            dz = za - sp[b, 2]
+            rr = ra + sr[b] + extra
+            o += np.int64(dx * dx + dy * dy + dz * dz < rr * rr)
+    return o
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, fill, out_i, out_j, o):
+    """The five half-shell runs of sorted particle a; returns o + the pairs found."""
+    k = skey[a]
+    cx = k % nx
+    cy = (k // nx) % ny
+    cz = k // (nx * ny)
+    # Own cell (later particles) and the +x cell: one run.
+    hi = cstart[k + 2] if cx + 1 < nx else cstart[k + 1]
+    o = _run(a, a + 1, hi, sp, sr, extra, fill, sidx, out_i, out_j, o)
+    x0 = max(cx - 1, 0)
+    x1 = min(cx + 1, nx - 1)
+    for row in range(4):
+        if row == 0:
+            ry, rz = cy + 1, cz
+        elif row == 1:
+            ry, rz = cy - 1, cz + 1
+        elif row == 2:
+            ry, rz = cy, cz + 1
+        else:
+            ry, rz = cy + 1, cz + 1
+        if ry < 0 or ry >= ny or rz >= nz:
+            continue
+        base = (rz * ny + ry) * nx
+        o = _run(a, cstart[base + x0], cstart[base + x1 + 1], sp, sr, extra, fill, sidx,
+                 out_i, out_j, o)
+    return o
+
+
+@nb.njit(cache=True, parallel=True, error_model='numpy')
+def _count_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, cnt):
+    """cnt[a] = pairs found from sorted particle a (its half shell)."""
+    none = np.empty(0, np.int64)
+    for a in nb.prange(sp.shape[0]):
+        cnt[a] = _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, False, none, none,
+                        0)
+
+
+@nb.njit(cache=True, parallel=True, error_model='numpy')
+def _fill_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, offs, out_i, out_j):
+    """Write a's pairs (i < j, original indices) from slot offs[a] on."""
+    for a in nb.prange(sp.shape[0]):
+        _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, True, out_i, out_j, offs[a])
+
+
+@nb.njit(cache=True, error_model='numpy')
+def _sort_pairs(pi, pj, n, out_i, out_j):
+    """Pairs sorted by (i, j): a counting sort by i, then each (short) row by j."""
+    start = np.zeros(n + 1, np.int64)
+    for p in range(pi.shape[0]):
+        start[pi[p] + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    fill = start[:n].copy()
+    for p in range(pi.shape[0]):
+        i = pi[p]
+        s = fill[i]
+        fill[i] = s + 1
+        out_j[s] = pj[p]
+    for i in range(n):
+        a = start[i]
+        b = start[i + 1]
+        for s in range(a, b):
+            out_i[s] = i
+        for s in range(a + 1, b):  # insertion sort: rows hold ~10 entries
+            v = out_j[s]
+            t = s - 1
+            while t >= a and out_j[t] > v:
+                out_j[t + 1] = out_j[t]
+                t -= 1
+            out_j[t + 1] = v
+
+
+@nb.njit(cache=True, error_model='numpy')
+def _csr_from_pairs(pi, pj, n, start, nbr):
+    """Full symmetric rows from unique pairs; each row ascending."""
+    start[:] = 0
+    for p in range(pi.shape[0]):
+        start[pi[p] + 1] += 1
+        start[pj[p] + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    fill = start[:n].copy()
+    for p in range(pi.shape[0]):
+        i = pi[p]
+        j = pj[p]
+        nbr[fill[i]] = j
+        fill[i] += 1
+        nbr[fill[j]] = i
+        fill[j] += 1
+    for i in range(n):
+        a = start[i]
+        b = start[i + 1]
+        for s in range(a + 1, b):
+            v = nbr[s]
+            t = s - 1
+            while t >= a and nbr[t] > v:
+                nbr[t + 1] = nbr[t]
+                t -= 1
+            nbr[t + 1] = v
+
+
+def grid_dims(plo, phi, diameter, n):
+    """(cs, (nx, ny, nz)) of a grid over [plo, phi] for the search diameter, or None when it
+    would need more than GRID_CELLS_PER_PARTICLE cells per particle (or the box is degenerate
+    in a way the grid does not handle: diameter 0)."""
+    if not (diameter > 0.0 and np.isfinite(diameter)):
+        return None
+    cs = diameter * _CELL_SLACK
+    ext = np.maximum(np.asarray(phi) - np.asarray(plo), 0.0)
+    dims = np.floor(ext / cs).astype(np.int64) + 1
+    if float(np.prod(dims.astype(np.float64))) > GRID_CELLS_PER_PARTICLE * n + 4096:
+        return None
+    return cs, (int(dims[0]), int(dims[1]), int(dims[2]))
+
+
+def grid_pairs(p, r, extra, plo, cs, dims, sort=True):
+    """Unique pairs i < j with |p_i - p_j| < r_i + r_j + extra on a grid of edge cs >= the
+    largest search diameter (validated inputs: contiguous (n, 3), (n,) float64).
+
+    Returns:
+        (pi, pj) int64, sorted by (i, j) when ``sort``, else in the grid's deterministic order.
+    """
+    n = p.shape[0]
+    nx, ny, nz = dims
+    ncell = nx * ny * nz
+    key = np.empty(n, np.int64)
+    _cell_index(p, np.asarray(plo, np.float64), 1.0 / cs, nx, ny, nz, key)
+    cstart = np.empty(ncell + 2, np.int64)
+    sidx = np.empty(n, np.int64)
+    sp = np.empty((n, 3), np.float64)
+    sr = np.empty(n, np.float64)
+    skey = np.empty(n, np.int64)
+    _counting_sort(key, ncell, p, r, cstart, sidx, skey, sp, sr)
+    cnt = np.empty(n, np.int64)
+    _count_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, cnt)
+    offs = np.zeros(n, np.int64)  # exclusive prefix sum: the first slot of a's pairs
+    np.cumsum(cnt[:-1], out=offs[1:])
+    total = int(offs[-1] + cnt[-1])
+    pi = np.empty(total, np.int64)
+    pj = np.empty(total, np.int64)
+    _fill_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, offs, pi, pj)
+    if not sort:
+        return pi, pj
+    si = np.empty(total, np.int64)
+    sj = np.empty(total, np.int64)
+    _sort_pairs(pi, pj, n, si, sj)
+    return si, sj
+
+
+def grid_csr(p, r, extra, plo, cs, dims):
+    """Neighbour rows (CSR, each row ascending) from the grid's pairs."""
+    n = p.shape[0]
+    pi, pj = grid_pairs(p, r, extra, plo, cs, dims, sort=False)
+    start = np.empty(n + 1, np.int64)
+    nbr = np.empty(2 * len(pi), np.int64)
+    _csr_from_pairs(pi, pj, n, start, nbr)
+    return start, nbr
+
+
+__all__ = ['GRID_RADIUS_RATIO', 'grid_dims', 'grid_pairs', 'grid_csr']
