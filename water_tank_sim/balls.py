@@ -200,16 +200,19 @@ def solve_contacts(iterations, m, vel, pos, inv_mass, ci, cj, mu, normal, target
 
 @nb.njit(cache=True, error_model='numpy')
 def project_contacts(iterations, m, pos, radius, inv_mass, ci, cj, wall_particles,
-                     wall_normals, wall_offsets, tol):
+                     wall_normals, wall_offsets, tol, shock):
     """Remove the contacts' overlap by mass-weighted position moves (split impulse).
 
     Velocities are untouched (no kinetic energy injected); mass weighting keeps the centre of
     mass fixed. Walls are projected before each sweep, pairs follow bottom-up; stops once the
-    largest overlap seen in a sweep is below ``tol`` [m]. (Shock weights here as well as in
-    the velocity sweeps made settled piles jitter: the two fought; velocities alone suffice.)
-    Returns the sweeps done.
+    largest overlap seen in a sweep is below ``tol`` [m]. With ``shock`` (gravity on) the first
+    sweep holds the lower particle of each stacked pair fixed (shock propagation, as in
+    solve_contacts): a stack that sank by g h^2 / 2 in the drift is lifted off the floor in one
+    bottom-up pass, where mass-weighted Gauss-Seidel needs O(layers^2) sweeps (a 27-layer pile
+    never met the tolerance in 64). Returns the sweeps done.
     """
     for it in range(iterations):
+        sh = shock and it == 0
         for q in range(wall_particles.shape[0]):
             project_wall_particle(wall_particles[q], pos, radius, wall_normals, wall_offsets)
         worst = 0.0
@@ -224,6 +227,8 @@ def project_contacts(iterations, m, pos, radius, inv_mass, ci, cj, wall_particle
                 worst = overlap
             wi = inv_mass[i]
             wj = inv_mass[j]
+            if sh:
+                wi, wj = _shock_weights(nz, wi, wj)
             c = overlap / (wi + wj)
             pos[i, 0] -= c * wi * nx
             pos[i, 1] -= c * wi * ny
@@ -250,3 +255,37 @@ def max_overlap(pos, radius, pi, pj):
         if ov > worst:
             worst = ov
     return worst
+
+
+@nb.njit(cache=True, error_model='numpy')
+def height_order(pos, pi, pj, layer):
+    """Permutation of the pairs bottom-up: by floor(min(z_i, z_j) / layer), stable (ties keep
+    their order), i.e. a counting sort over height layers [m] instead of a full float sort."""
+    m = pi.shape[0]
+    order = np.empty(m, np.int64)
+    if m == 0:
+        return order
+    zlo = np.inf
+    zhi = -np.inf
+    for p in range(m):
+        z = min(pos[pi[p], 2], pos[pj[p], 2])
+        zlo = min(zlo, z)
+        zhi = max(zhi, z)
+    nb_ = int((zhi - zlo) / layer) + 1
+    if not nb_ <= 4 * m + 16:  # degenerate layer size: one bucket
+        nb_ = 1
+    inv = 1.0 / layer if nb_ > 1 else 0.0
+    count = np.zeros(nb_ + 1, np.int64)
+    bucket = np.empty(m, np.int64)
+    for p in range(m):
+        z = min(pos[pi[p], 2], pos[pj[p], 2])
+        b = min(int((z - zlo) * inv), nb_ - 1)
+        bucket[p] = b
+        count[b + 1] += 1
+    for b in range(nb_):
+        count[b + 1] += count[b]
+    for p in range(m):
+        b = bucket[p]
+        order[count[b]] = p
+        count[b] += 1
+    return order

@@ -59,3 +59,34 @@ def max_displacement(pos, ref, n):
         if d > best:
             best = d
     return best ** 0.5
+
+
+@nb.njit(cache=True, error_model='numpy')
+def max_relative_displacement(pos, ref, n):
+    """Largest |d_i - c| over the first n particles [m], d = pos - ref, c the centre of the
+    displacements' bounding box: any two particles' distance has changed by at most twice
+    this. A block falling or carried as a whole has moved far, but not relative to itself."""
+    lo0 = lo1 = lo2 = 1e300
+    hi0 = hi1 = hi2 = -1e300
+    for i in range(n):
+        d0 = pos[i, 0] - ref[i, 0]
+        d1 = pos[i, 1] - ref[i, 1]
+        d2 = pos[i, 2] - ref[i, 2]
+        lo0 = min(lo0, d0)
+        hi0 = max(hi0, d0)
+        lo1 = min(lo1, d1)
+        hi1 = max(hi1, d1)
+        lo2 = min(lo2, d2)
+        hi2 = max(hi2, d2)
+    c0 = 0.5 * (lo0 + hi0)
+    c1 = 0.5 * (lo1 + hi1)
+    c2 = 0.5 * (lo2 + hi2)
+    best = 0.0
+    for i in range(n):
+        d0 = pos[i, 0] - ref[i, 0] - c0
+        d1 = pos[i, 1] - ref[i, 1] - c1
+        d2 = pos[i, 2] - ref[i, 2] - c2
+        d = d0 * d0 + d1 * d1 + d2 * d2
+        if d > best:
+            best = d
+    return best ** 0.5

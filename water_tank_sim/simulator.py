@@ -263,14 +263,18 @@ class Simulator:
         t0 = _time.perf_counter()
         cand = self._candidates
         # Verlet list: candidates are searched with a margin and reused across substeps until
-        # some particle has moved more than half of that margin since the search.
+        # some particle has moved more than half of that margin since the search, relative to
+        # the common motion (a falling block keeps its list: its pairs' distances have not
+        # changed).
         if (cand is None or cand.n != n
-                or integrate.max_displacement(st.pos, cand.pos_at_build, n) > cand.margin / 2):
+                or integrate.max_relative_displacement(st.pos, cand.pos_at_build, n)
+                > cand.margin / 2):
             margin = VERLET_MARGIN * st.min_radius
-            pi, pj = octree.pairs(st.pos, st.radius, n, extra=skin + margin)
+            pi, pj = octree.pairs(st.pos, st.radius, n, extra=skin + margin, sort=False)
             if len(pi) and 'gravity' in self.components:
-                # Solve order: bottom-up along gravity (stable sort: deterministic ties).
-                order = np.argsort(np.minimum(st.pos[pi, 2], st.pos[pj, 2]), kind='stable')
+                # Solve order: bottom-up along gravity, in layers of half a radius (stable:
+                # deterministic ties).
+                order = balls.height_order(st.pos, pi, pj, 0.5 * st.min_radius)
                 pi, pj = pi[order], pj[order]
             cand = self._candidates = _Candidates(pi, pj, st.pos[:n].copy(), margin, n)
             self.neighbour_builds += 1
@@ -292,7 +296,7 @@ class Simulator:
         # more sweeps than the velocity solve's iterations (bounded, so a tick always ends).
         balls.project_contacts(PROJECTION_MAX_SWEEPS, m, st.pos, st.radius, st.inv_mass,
                                cand.ci, cand.cj, touching, tk.world_normals, tk.world_offsets,
-                               0.1 * skin)
+                               0.1 * skin, self._gz() != 0.0)
         self._timed('projection', t0)
 
     def _pass_clamp(self, h: float) -> None:
@@ -397,7 +401,7 @@ class Simulator:
         pts_w = self.tank.to_world(self.tank.clip_inside(pts_tank, self.cfg.radius)[0])
         pos = np.concatenate([st.pos[:n], pts_w])
         rad = np.concatenate([st.radius[:n], np.full(len(pts_w), self.cfg.radius)])
-        pi, pj = octree.pairs(pos, rad, len(pos))
+        pi, pj = octree.pairs(pos, rad, len(pos), sort=False)
         hit = (pi < n) & (pj >= n)  # pairs are i < j: old particle i, new site j
         ok[pj[hit] - n] = False
         return ok
@@ -423,7 +427,7 @@ class Simulator:
         penetration = float(max(0.0, -clear.min())) if n else 0.0
         worst = 0.0
         if overlap and n > 1:
-            pi, pj = octree.pairs(st.pos, st.radius, n)
+            pi, pj = octree.pairs(st.pos, st.radius, n, sort=False)
             worst = float(balls.max_overlap(st.pos, st.radius, pi, pj))
         mass = st.mass[:n]
         com = (mass @ st.pos[:n]) / mass.sum() if n else np.zeros(3)
