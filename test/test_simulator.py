@@ -92,6 +92,21 @@ def test_cube_drop_settles(settled):
     assert m['contained'] and m['finite']
 
 
+def test_cube_drop_settles_again_after_the_lattice_gives_way():
+    """The landed lattice stands on friction for a while (as at the finest settings), then
+    gives way; 25 s after the drop the heap is at rest again and still overlap-free."""
+    sim = Simulator(scene='cube_drop')
+    st = sim.state
+    pe0 = sim.cfg.gravity * float(st.mass[: st.n] @ (st.pos[: st.n, 2] + 0.5 - st.radius[: st.n]))
+    z0 = sim.metrics(overlap=False)['com_world'][2]
+    sim.run(25.0)
+    m = sim.metrics()
+    assert m['com_world'][2] < z0 - 0.2             # it did fall and collapse into a heap
+    assert m['kinetic_energy'] < 1e-4 * pe0
+    assert m['max_overlap'] < 0.01 * 2 * sim.cfg.radius
+    assert m['contained'] and m['finite']
+
+
 def test_settled_pile_flows_when_tilted(settled):
     """Not sticky: tilting the tank 45 deg moves the pile's tank-frame COM > 10 cm within 1 s."""
     sim, _ = settled

@@ -68,7 +68,7 @@ PERTURBATION = 1e-3  # noise-floor run: the dam column moved by this many spacin
 # errors are still reported.
 PRIMARY = {'balls': 'gas_energy_drift_rel', 'pbf': 'density_error_rel', 'clavet': 'dam_err_rel'}
 PRIMARY_TEXT = {
-    'balls': '|E(T)/E0 - 1|, elastic gas (analytic: E conserved)',
+    'balls': '|E(T)/E0 - 1|, elastic gas without gravity (analytic: E conserved)',
     'pbf': 'mean density error, worse of dam_break and rest (analytic: rho0)',
     'clavet': 'dam_break front + column height vs reference [a]',
 }
@@ -405,14 +405,20 @@ def gas_points(speed: float = GAS_SPEED, k: int = 7, spacing: float = 0.12,
 
 
 def _elastic(setting: Setting, row: Row, duration: float) -> None:
-    """gas_ and dense_energy_change_rel: E(T) / E0 - 1 with e = 1, mu = 0 over ``duration``."""
-    sim = _sim('cube_drop', setting, block=(0, 0, 0), restitution=1.0, friction=0.0)
-    ticks = int(round(duration * sim.cfg.rate_hz))
-    sim.spawn(*gas_points())
-    e0 = _energy(sim)
-    _stepped(sim, ticks, row)
-    row.errors['gas_energy_change_rel'] = _energy(sim) / e0 - 1.0
-    row.errors['gas_energy_drift_rel'] = abs(row.errors['gas_energy_change_rel'])
+    """Energy with e = 1, mu = 0 over ``duration``: gas_ (no gravity: every collision is an
+    elastic impact, E = KE must be conserved), gas_g_ (the same gas under gravity, E = KE + PE:
+    approaches slower than the resting threshold 2 g h are resting contacts by design, so
+    balls settling on the floor lose energy) and dense_ (the cube_drop block)."""
+    for key, gravity in (('gas', 0.0), ('gas_g', None)):
+        extra = {} if gravity is None else {'gravity': gravity}
+        sim = _sim('cube_drop', setting, block=(0, 0, 0), restitution=1.0, friction=0.0,
+                   **extra)
+        ticks = int(round(duration * sim.cfg.rate_hz))
+        sim.spawn(*gas_points())
+        e0 = _energy(sim)
+        _stepped(sim, ticks, row)
+        row.errors[f'{key}_energy_change_rel'] = _energy(sim) / e0 - 1.0
+        row.errors[f'{key}_energy_drift_rel'] = abs(row.errors[f'{key}_energy_change_rel'])
     sim = _sim('cube_drop', setting, restitution=1.0, friction=0.0)
     e0 = _energy(sim)
     _stepped(sim, ticks, row)
@@ -599,7 +605,8 @@ def run(plan: Plan, echo: Callable[[str], None] = print) -> list[Row]:
 
 
 # ------------------------------------------------------------------------------ output
-CSV_KEYS = ('gas_energy_drift_rel', 'gas_energy_change_rel', 'dense_energy_change_rel',
+CSV_KEYS = ('gas_energy_drift_rel', 'gas_energy_change_rel', 'gas_g_energy_drift_rel',
+            'gas_g_energy_change_rel', 'dense_energy_change_rel',
             'freefall_err_m', 'apex_err_rel', 'pair_momentum_err_rel', 'pair_energy_err_rel',
             'dam_err_rel', 'front_err_rel', 'height_err_rel', 'com_err_m', 'ke_err_rel',
             'density_error_rel',
@@ -627,7 +634,8 @@ def write_csv(rows: list[Row], path: Path) -> None:
 
 
 COLUMNS = {
-    'balls': (('gas_energy_drift_rel', 'gas \\|dE\\|/E'), ('dense_energy_change_rel',
+    'balls': (('gas_energy_drift_rel', 'gas \\|dE\\|/E'), ('gas_g_energy_change_rel',
+              'gas+g dE/E'), ('dense_energy_change_rel',
               'dense e=1 dE/E'), ('apex_err_rel', 'apex vs e^2'), ('freefall_err_m',
               'free fall [m]'), ('pair_momentum_err_rel', 'pair dp'), ('com_err_m', 'COM [m]'),
               ('ke_err_rel', 'KE'), ('profile_err', 'profile')),
@@ -783,7 +791,10 @@ LEGEND = """\
   ball (the integrator is exact under constant gravity: round-off); *apex vs e^2* max over 3
   bounces |h_k+1 / h_k / e^2 - 1| (e = 0.8); *pair dp* |p1 - p0| / sum m|v0| of an oblique
   e = 1 impact; *gas \\|dE\\|/E* |E(T) / E0 - 1| of 343 balls thrown at 1.5 m/s in the 1 m cube,
-  e = 1, mu = 0, gravity on, E = KE + PE (the primary error); *dense e=1 dE/E* the same for the
+  e = 1, mu = 0, no gravity, E = KE (the primary error: every collision is an impact); *gas+g
+  dE/E* the same gas under gravity, E = KE + PE above the floor (approaches slower than the
+  resting threshold 2 g h are resting contacts by design, so the balls that settle on the
+  floor lose their energy: model, not integration error); *dense e=1 dE/E* the same for the
   cube_drop block of 1,000 balls (a lattice landing flat is one simultaneous multi-contact
   impact, which sequential impulses resolve partly inelastically: mostly model error).
 - Balls (statistics of the chaotic cube_drop, e = 0.5, mu = 0.3, against the reference
