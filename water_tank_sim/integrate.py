@@ -62,10 +62,11 @@ def max_displacement(pos, ref, n):
 
 
 @nb.njit(cache=True, error_model='numpy')
-def max_relative_displacement(pos, ref, n):
-    """Largest |d_i - c| over the first n particles [m], d = pos - ref, c the centre of the
-    displacements' bounding box: any two particles' distance has changed by at most twice
-    this. A block falling or carried as a whole has moved far, but not relative to itself."""
+def pair_drift_bound(pos, ref, n):
+    """An upper bound on how much any two of the first n particles' distance has changed
+    since ``ref`` [m]: |d_i - c| + |d_j - c| over the two largest, d = pos - ref, c the centre
+    of the displacements' bounding box. A block falling or carried as a whole has moved far,
+    but not relative to itself; one fast particle counts once, not twice."""
     lo0 = lo1 = lo2 = 1e300
     hi0 = hi1 = hi2 = -1e300
     for i in range(n):
@@ -81,12 +82,17 @@ def max_relative_displacement(pos, ref, n):
     c0 = 0.5 * (lo0 + hi0)
     c1 = 0.5 * (lo1 + hi1)
     c2 = 0.5 * (lo2 + hi2)
-    best = 0.0
+    first = 0.0
+    second = 0.0
     for i in range(n):
         d0 = pos[i, 0] - ref[i, 0] - c0
         d1 = pos[i, 1] - ref[i, 1] - c1
         d2 = pos[i, 2] - ref[i, 2] - c2
         d = d0 * d0 + d1 * d1 + d2 * d2
-        if d > best:
-            best = d
-    return best ** 0.5
+        if d > second:
+            if d > first:
+                second = first
+                first = d
+            else:
+                second = d
+    return first ** 0.5 + second ** 0.5

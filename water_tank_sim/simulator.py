@@ -263,12 +263,10 @@ class Simulator:
         t0 = _time.perf_counter()
         cand = self._candidates
         # Verlet list: candidates are searched with a margin and reused across substeps until
-        # some particle has moved more than half of that margin since the search, relative to
-        # the common motion (a falling block keeps its list: its pairs' distances have not
-        # changed).
+        # some pair's distance may have changed by that margin since the search (a falling
+        # block keeps its list: its pairs' distances have not changed).
         if (cand is None or cand.n != n
-                or integrate.max_relative_displacement(st.pos, cand.pos_at_build, n)
-                > cand.margin / 2):
+                or integrate.pair_drift_bound(st.pos, cand.pos_at_build, n) > cand.margin):
             margin = VERLET_MARGIN * st.min_radius
             pi, pj = octree.pairs(st.pos, st.radius, n, extra=skin + margin, sort=False)
             if len(pi) and 'gravity' in self.components:
@@ -285,7 +283,7 @@ class Simulator:
                                 cfg.restitution, cfg.friction, self._v_rest(h), skin, h,
                                 cand.ci, cand.cj,
                                 cand.normal, cand.target, cand.lam)
-        touching = np.flatnonzero((cs.wall_target[:n] != walls.NO_CONTACT).any(axis=1))
+        touching = cs.touching[:walls.touching(cs.wall_target, n, cs.touching)]
         balls.solve_contacts(cfg.iterations, m, st.vel, st.pos, st.inv_mass, cand.ci, cand.cj,
                              cfg.friction, cand.normal, cand.target, cand.lam, touching,
                              tk.world_normals, tk.position, tk.velocity, tk.omega,
@@ -479,3 +477,4 @@ class _ContactArrays:
     def __init__(self, capacity: int, walls_count: int) -> None:
         self.wall_target = np.empty((capacity, walls_count))
         self.wall_lam = np.zeros((capacity, walls_count))
+        self.touching = np.empty(capacity, np.int64)  # particles with a wall contact

@@ -215,3 +215,17 @@ def wall_clearance(pos, radius, n, normals, offsets, out):
             if s < best:
                 best = s
         out[i] = best
+
+
+@nb.njit(cache=True, error_model='numpy')
+def touching(target, n, out):
+    """Indices of the first n particles with any wall contact (target != NO_CONTACT) into
+    out[:k]; returns k. Ascending (deterministic)."""
+    k = 0
+    for i in range(n):
+        for w in range(target.shape[1]):
+            if target[i, w] != NO_CONTACT:
+                out[k] = i
+                k += 1
+                break
+    return k

@@ -5,11 +5,14 @@
 # either timing alone meaningless. Each timing is the best of `repeat` runs after a warm-up
 # (Numba compile and cache load excluded).
 #   search   N uniform points in a unit cube, r such that each has ~10 neighbours within 2r;
-#            the octree's pairs vs scipy cKDTree(points).query_pairs(2r) (build + query) and,
-#            at 10k, a chunked numpy brute force; the pair sets must be identical.
-#   step     one tick of a ball scene (cube_drop lattice) and of each fluid model (dam break)
-#            at N particles, split by stage, with 1 and 2 Numba threads; ratio to cKDTree's
-#            search time at the same N from the same run.
+#            octree.pairs as the simulator calls it (equal radii: the uniform cell grid) and the
+#            general multi-level tree vs scipy cKDTree(points).query_pairs(2r) (build + query,
+#            ndarray output) and, at 10k, a chunked numpy brute force; the pair sets must be
+#            identical.
+#   step     one tick of a ball scene (cube_drop lattice, landing on the floor and resting as a
+#            pile) and of each fluid model (dam break) at N particles, split by stage, with 1
+#            and 2 Numba threads; a step is one substep (tick / substeps); ratios to cKDTree's
+#            search time at the same N from the same run. At 1M only the balls.
 #   floor    a Numba stream triad gives this machine's memory bandwidth; the floor of a tick is
 #            the bytes it must touch (positions and velocities read and written, radius and
 #            mass read, once per substep: 112 B per particle per substep) over that bandwidth.
@@ -73,21 +76,32 @@ def _brute(pos: np.ndarray, r: float) -> np.ndarray:
 
 
 def bench_search(sizes: list[int], repeat: int) -> list[dict]:
-    """Octree vs cKDTree (and brute force at <= 10k) on the standard uniform set."""
+    """The project's search vs cKDTree (and brute force at <= 10k) on the standard uniform set.
+
+    ``octree_s`` is octree.pairs as the simulator calls it (equal radii dispatch to the uniform
+    cell grid, unsorted output like cKDTree's ndarray); ``tree_s`` forces the general
+    multi-level tree on the same points.
+    """
     from scipy.spatial import cKDTree
 
     rows = []
     for n in sizes:
         pos, r = _points(n)
         rad = np.full(n, r)
-        t_oct, (pi, pj) = _best(lambda: octree.pairs(pos, rad, n), repeat)
+        t_oct, (pi, pj) = _best(lambda: octree.pairs(pos, rad, n, sort=False), repeat)
+        octree.GRID = False
+        try:
+            t_tree, (ti, tj) = _best(lambda: octree.pairs(pos, rad, n), repeat)
+        finally:
+            octree.GRID = True
         t_kd, kd = _best(lambda: cKDTree(pos).query_pairs(2 * r, output_type='ndarray'),
                          repeat)
         ours = _sorted_pairs(pi, pj)
         ref = _sorted_pairs(kd[:, 0], kd[:, 1])
-        same = ours.shape == ref.shape and bool(np.array_equal(ours, ref))
-        row = {'n': n, 'pairs': len(ours), 'octree_s': t_oct, 'ckdtree_s': t_kd,
-               'speedup': t_kd / t_oct, 'identical': same}
+        same = (ours.shape == ref.shape and bool(np.array_equal(ours, ref))
+                and bool(np.array_equal(_sorted_pairs(ti, tj), ref)))
+        row = {'n': n, 'pairs': len(ours), 'octree_s': t_oct, 'tree_s': t_tree,
+               'ckdtree_s': t_kd, 'speedup': t_kd / t_oct, 'identical': same}
         if n <= 10000:
             t_bf, bf = _best(lambda: _brute(pos, r), 1)
             row['brute_s'] = t_bf
@@ -97,7 +111,11 @@ def bench_search(sizes: list[int], repeat: int) -> list[dict]:
     return rows
 
 
-def _ball_sim(n: int) -> Simulator:
+BALL_STATES = {'landing': 0.1, 'resting': 0.6}  # [s] after the drop: the block hits the
+# floor (every pair changing, Verlet lists rebuilt often) / stands on the floor as a pile
+
+
+def _ball_sim(n: int, state: str = 'landing') -> Simulator:
     side = max(2, round(n ** (1 / 3)))
     r = 0.01
     span = 2 * r * 1.02 * side
@@ -106,7 +124,7 @@ def _ball_sim(n: int) -> Simulator:
                        'block_center': (0.0, 0.0, -0.2 * span),
                        'max_particles': side ** 3})
     sim = Simulator(cfg)
-    sim.run(0.1)  # into contact with the floor and each other
+    sim.run(BALL_STATES[state])
     return sim
 
 
@@ -120,31 +138,41 @@ def _fluid_sim(model: str, n: int) -> Simulator:
     return sim
 
 
-def bench_steps(sizes: list[int], repeat: int, kd_time: dict[int, float]) -> list[dict]:
-    """One tick per model at N, by stage, with 1 and 2 threads."""
+def bench_steps(sizes: list[int], repeat: int, kd_time: dict[int, float],
+                ball_only: tuple[int, ...] = ()) -> list[dict]:
+    """One tick per model at N, by stage, with 1 and 2 threads (balls: landing and resting).
+
+    ``step_s`` is one substep (one integration step of dt / substeps, with its share of the
+    neighbour rebuilds): the unit of the issue's step targets, as a ratio to cKDTree's search
+    at the same N. Sizes in ``ball_only`` run the balls only.
+    """
     rows = []
     for n in sizes:
-        for model in ('balls', 'pbf', 'clavet'):
-            sim = _ball_sim(n) if model == 'balls' else _fluid_sim(model, n)
+        cases = [('balls', 'landing'), ('balls', 'resting')]
+        if n not in ball_only:
+            cases += [('pbf', 'dam_break'), ('clavet', 'dam_break')]
+        for model, state in cases:
+            sim = _ball_sim(n, state) if model == 'balls' else _fluid_sim(model, n)
             for threads in (1, 2):
                 sim.threads = threads
                 sim.step()  # warm-up at this thread count
-                best, stages = math.inf, {}
+                best, stages, subs = math.inf, {}, sim.last_substeps
                 for _ in range(repeat):
                     sim.stage_time.clear()
                     t0 = time.perf_counter()
                     sim.step()
                     dt = time.perf_counter() - t0
                     if dt < best:
-                        best, stages = dt, dict(sim.stage_time)
-                subs = sim.last_substeps
+                        best, stages, subs = dt, dict(sim.stage_time), sim.last_substeps
                 floor = BYTES_PER_PARTICLE_SUBSTEP * sim.state.n * subs
-                row = {'model': model, 'n': sim.state.n, 'threads': threads, 'substeps': subs,
-                       'tick_s': best, 'us_per_particle_substep': best / sim.state.n / subs
-                       * 1e6, 'floor_bytes': floor}
+                row = {'model': model, 'state': state, 'n': sim.state.n, 'threads': threads,
+                       'substeps': subs, 'tick_s': best, 'step_s': best / subs,
+                       'us_per_particle_substep': best / sim.state.n / subs * 1e6,
+                       'floor_bytes': floor}
                 row.update({f'stage_{k}_s': v for k, v in sorted(stages.items())})
                 if n in kd_time:
                     row['tick_over_ckdtree'] = best / kd_time[n]
+                    row['step_over_ckdtree'] = best / subs / kd_time[n]
                 rows.append(row)
     return rows
 
@@ -165,7 +193,8 @@ def bench_bandwidth(n: int = 20_000_000, repeat: int = 5) -> float:
 
 
 def bench_node_overhead(sizes: list[int], repeat: int) -> list[dict]:
-    """Cloud build + CDR serialisation vs the tick, and the 20k-ball real-time factor."""
+    """Cloud build + CDR serialisation vs the tick, and the real-time factor at 60 Hz (balls
+    landing and resting; threads as the node picks them)."""
     import msg_adapters as ma
     from rclpy.serialization import serialize_message
 
@@ -174,18 +203,20 @@ def bench_node_overhead(sizes: list[int], repeat: int) -> list[dict]:
     types = ma.rclpy_types()
     rows = []
     for n in sizes:
-        sim = _ball_sim(n)
-        sim.threads = None
-        t_tick, _ = _best(sim.step, repeat)
+        for state in BALL_STATES:
+            sim = _ball_sim(n, state)
+            sim.threads = None
+            t_tick, _ = _best(sim.step, repeat)
 
-        def pack():
-            h = types.Header(frame_id='world')
-            msg = outputs.particle_cloud(types, h, sim, ('rgb', 'speed'), 'auto', 2.0)
-            return serialize_message(msg)
-        t_pack, data = _best(pack, repeat)
-        rows.append({'n': sim.state.n, 'tick_s': t_tick, 'cloud_s': t_pack,
-                     'cloud_bytes': len(data), 'cloud_fraction': t_pack / (t_tick + t_pack),
-                     'rtf_60hz': (1 / 60) / (t_tick + t_pack)})
+            def pack():
+                h = types.Header(frame_id='world')
+                msg = outputs.particle_cloud(types, h, sim, ('rgb', 'speed'), 'auto', 2.0)
+                return serialize_message(msg)
+            t_pack, data = _best(pack, repeat)
+            rows.append({'n': sim.state.n, 'state': state, 'tick_s': t_tick, 'cloud_s': t_pack,
+                         'cloud_bytes': len(data),
+                         'cloud_fraction': t_pack / (t_tick + t_pack),
+                         'rtf_60hz': (1 / 60) / (t_tick + t_pack)})
     return rows
 
 
@@ -264,27 +295,30 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     t_all = time.perf_counter()
     search_n = [2000, 10000] if args.quick else [10_000, 100_000, 1_000_000]
-    # 1M-particle ticks take tens of seconds each (x3 models x2 threads x repeats): search only.
-    step_n = [2000] if args.quick else [10_000, 100_000]
+    # A 1M-particle fluid tick takes about a minute (x2 models x2 threads x repeats): at 1M
+    # only the balls run.
+    step_n = [2000] if args.quick else [10_000, 100_000, 1_000_000]
+    ball_only = () if args.quick else (1_000_000,)
     repeat = 1 if args.quick else 3
     print(versions())
     search = bench_search(search_n, repeat)
     print('\n## Neighbour search (pairs within 2r, ~10 neighbours each)\n')
-    print(_table(search, ['n', 'pairs', 'octree_s', 'ckdtree_s', 'speedup', 'brute_s',
-                          'identical']))
+    print(_table(search, ['n', 'pairs', 'octree_s', 'tree_s', 'ckdtree_s', 'speedup',
+                          'brute_s', 'identical']))
     kd = {r['n']: r['ckdtree_s'] for r in search}
-    steps = bench_steps(step_n, repeat, kd)
+    steps = bench_steps(step_n, repeat, kd, ball_only)
     bw = bench_bandwidth(2_000_000 if args.quick else 20_000_000, repeat + 1)
     for r in steps:
         r['floor_s'] = r['floor_bytes'] / bw
         r['tick_over_floor'] = r['tick_s'] / r['floor_s']
     print(f'\n## One tick by model (stream triad bandwidth {bw / 1e9:.2f} GB/s)\n')
     stage_cols = sorted({k for r in steps for k in r if k.startswith('stage_')})
-    print(_table(steps, ['model', 'n', 'threads', 'substeps', 'tick_s', 'tick_over_ckdtree',
-                         'us_per_particle_substep', 'tick_over_floor'] + stage_cols))
+    print(_table(steps, ['model', 'state', 'n', 'threads', 'substeps', 'tick_s', 'step_s',
+                         'step_over_ckdtree', 'us_per_particle_substep', 'tick_over_floor']
+                 + stage_cols))
     node = bench_node_overhead([2000] if args.quick else [10_000, 20_000, 100_000], repeat)
     print('\n## Node overhead (cloud build + CDR serialisation; balls)\n')
-    print(_table(node, ['n', 'tick_s', 'cloud_s', 'cloud_bytes', 'cloud_fraction',
+    print(_table(node, ['n', 'state', 'tick_s', 'cloud_s', 'cloud_bytes', 'cloud_fraction',
                         'rtf_60hz']))
     start = {} if args.no_startup else bench_startup()
     if start:
@@ -300,14 +334,16 @@ def main(argv: list[str] | None = None) -> int:
         _write_csv(out / 'node.csv', node)
         (out / 'perf.md').write_text(
             f'{versions()}\n\n### Neighbour search\n\n'
-            + _table(search, ['n', 'pairs', 'octree_s', 'ckdtree_s', 'speedup', 'brute_s',
-                              'identical'])
+            + _table(search, ['n', 'pairs', 'octree_s', 'tree_s', 'ckdtree_s', 'speedup',
+                              'brute_s', 'identical'])
             + f'\n\n### One tick (bandwidth {bw / 1e9:.2f} GB/s)\n\n'
-            + _table(steps, ['model', 'n', 'threads', 'substeps', 'tick_s',
-                             'tick_over_ckdtree', 'us_per_particle_substep',
-                             'tick_over_floor'])
+            + _table(steps, ['model', 'state', 'n', 'threads', 'substeps', 'tick_s', 'step_s',
+                             'step_over_ckdtree', 'tick_over_ckdtree',
+                             'us_per_particle_substep', 'tick_over_floor'])
+            + '\n\n### Stages of one tick [s]\n\n'
+            + _table(steps, ['model', 'state', 'n', 'threads'] + stage_cols)
             + '\n\n### Node overhead\n\n'
-            + _table(node, ['n', 'tick_s', 'cloud_s', 'cloud_fraction', 'rtf_60hz'])
+            + _table(node, ['n', 'state', 'tick_s', 'cloud_s', 'cloud_fraction', 'rtf_60hz'])
             + (f'\n\nStart-up to first cloud: cold {start["cold_s"]:.1f} s, warm '
                f'{start["warm_s"]:.1f} s\n' if start else '\n'))
     return 0 if ok else 1
