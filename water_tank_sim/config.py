@@ -117,7 +117,7 @@ SPECS: tuple[ParamSpec, ...] = (
           'spacing 2*radius (h = 4 r by default)', lo=1.5, hi=3.0),
     _spec('pbf_tolerance', 0.0, 'pbf: stop iterating once the mean density error is below '
           'this (0 = always pbf_iterations)', lo=0.0, hi=0.5, live=True),
-    _spec('pbf_scorr', 0.001, 'pbf: artificial pressure s_corr, as the compression whose '
+    _spec('pbf_scorr', 0.004, 'pbf: artificial pressure s_corr, as the compression whose '
           'multiplier it equals at |r| = 0.2 h (0 = off)', lo=0.0, hi=1.0, live=True),
     _spec('fluid_depth', 0.3, 'tilt: depth of the still water at t = 0 [m, tank frame]',
           lo=0.0, hi=100.0),

@@ -42,23 +42,60 @@ import time as _time
 import numba as nb
 import numpy as np
 
+from .. import octree
 from . import base
 from .base import FluidModel
 from .kernels import (POLY6_NORM, SPIKY_GRAD_NORM, halfspace_even, halfspace_f,
                       lattice_offsets, poly6, poly6_np, spiky_grad_over_r)
 
 EPS_REL = 0.01      # constraint force mixing, relative to the rest-lattice denominator
+REFERENCE_DT = 1.0 / 240.0  # [s] the substep cfg.viscosity and cfg.pbf_scorr are given for
+REST_TOL = 1e-4     # relax(): new water is moved until no particle is compressed by more
+REST_MAX_ITER = 200  # ... or for this many passes
+RELAX_SKIN = 0.25   # relax(): neighbour rows reach (1 + skin) h, rebuilt after skin h / 2
 SCORR_DQ = 0.2      # Delta q / h of the artificial pressure (Macklin: 0.1 .. 0.3); n = 4
 
 
+@nb.njit(cache=True, fastmath=True, inline='always')
+def wall_gradient(normals, offsets, xi, yi, zi, h, c_f, total_f, c_a, shift):
+    """Gradient [1/m] of the walls' union term T (1 - prod_k (1 - F(s_k) / T)) with respect to
+    the particle position: -sum_k A(s_k) n_k prod_{l != k} (1 - F(s_l) / T).
+
+    F is poly6's half-space integral (the density), A the spiky plane integral (as the pair
+    gradients use spiky); the product over the other walls is taken directly (no division, so
+    a centre on or behind one plane is safe). Exact for one wall; where walls meet the region
+    behind both is counted once.
+    """
+    m = normals.shape[0]
+    gx = 0.0
+    gy = 0.0
+    gz = 0.0
+    for k in range(m):
+        s = normals[k, 0] * xi + normals[k, 1] * yi + normals[k, 2] * zi - offsets[k] + shift
+        a = halfspace_even(c_a, s, h)
+        if a == 0.0:
+            continue
+        for l in range(m):
+            if l != k:
+                sl = (normals[l, 0] * xi + normals[l, 1] * yi + normals[l, 2] * zi - offsets[l]
+                      + shift)
+                a *= 1.0 - halfspace_f(c_f, total_f, sl, h) / total_f
+        gx -= a * normals[k, 0]
+        gy -= a * normals[k, 1]
+        gz -= a * normals[k, 2]
+    return gx, gy, gz
+
+
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def pbf_lambda(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, c_f, total_f, c_a,
-               shift, eps, rho, lam):
+def pbf_lambda(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, inv_k, c_f, total_f,
+               c_a, shift, eps, rho, lam):
     """Density, constraint and Lagrange multiplier of every particle, Eq. (1), (2), (8)-(11).
 
     Args:
         x (cap, 3) [m, world]; mass, inv_mass (cap,); start, nbr: CSR rows.
         normals, offsets: world wall planes; h [m]; rho0 [kg/m^3].
+        inv_k: 1 / the rest lattice's poly6 sum over rho0 (KERNEL_SUM: the density is
+            normalised so that the lattice the scenes spawn is at rho0).
         c_f, total_f: poly6 half-space F; c_a: spiky plane integral A; shift [m].
         eps [1/(kg m^2)]: constraint force mixing.
         rho (cap,) out [kg/m^3]; lam (cap,) out [kg m^2].
@@ -92,13 +129,19 @@ def pbf_lambda(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, c_f,
             gy += f * dy
             gz += f * dz
             others += inv_mass[j] * f * f * r2
+        # the walls: the union of their half-spaces, and its gradient (wall_gradient)
+        out = 1.0
         for k in range(m):
             s = normals[k, 0] * xi + normals[k, 1] * yi + normals[k, 2] * zi - offsets[k] + shift
-            acc += rho0 * halfspace_f(c_f, total_f, s, h)
-            a = halfspace_even(c_a, s, h)
-            gx -= a * normals[k, 0]
-            gy -= a * normals[k, 1]
-            gz -= a * normals[k, 2]
+            out *= 1.0 - halfspace_f(c_f, total_f, s, h) / total_f
+        acc += rho0 * total_f * (1.0 - out)
+        wx, wy, wz = wall_gradient(normals, offsets, xi, yi, zi, h, c_f, total_f, c_a, shift)
+        # normalised: the rest lattice's kernel sum is rho0 (inv_k = 1 / its poly6 sum)
+        acc *= inv_k
+        gx = (gx + wx) * inv_k
+        gy = (gy + wy) * inv_k
+        gz = (gz + wz) * inv_k
+        others *= inv_k * inv_k
         rho[i] = acc
         c = acc / rho0 - 1.0
         if c > 0.0:  # unilateral: a deficit is the free surface's, not resisted
@@ -108,8 +151,8 @@ def pbf_lambda(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, c_f,
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def pbf_delta(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, c_a, shift, lam,
-              scorr, scorr_w, dx_out):
+def pbf_delta(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, inv_k, c_f, total_f,
+              c_a, shift, lam, scorr, scorr_w, dx_out):
     """Position corrections of Eq. (12)-(14), gathered per particle.
 
     Args:
@@ -121,7 +164,6 @@ def pbf_delta(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, c_a, 
     h2 = h * h
     c6 = POLY6_NORM / h ** 9
     cg = SPIKY_GRAD_NORM / h ** 6
-    m = normals.shape[0]
     for i in nb.prange(n):
         xi = x[i, 0]
         yi = x[i, 1]
@@ -147,21 +189,19 @@ def pbf_delta(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, c_a, 
             ay += f * dy
             az += f * dz
         if li != 0.0:
-            for k in range(m):
-                s = (normals[k, 0] * xi + normals[k, 1] * yi + normals[k, 2] * zi - offsets[k]
-                     + shift)
-                a = inv_mass[i] * li * halfspace_even(c_a, s, h)
-                ax -= a * normals[k, 0]
-                ay -= a * normals[k, 1]
-                az -= a * normals[k, 2]
-        dx_out[i, 0] = ax
-        dx_out[i, 1] = ay
-        dx_out[i, 2] = az
+            wx, wy, wz = wall_gradient(normals, offsets, xi, yi, zi, h, c_f, total_f, c_a, shift)
+            a = inv_mass[i] * li
+            ax += a * wx
+            ay += a * wy
+            az += a * wz
+        dx_out[i, 0] = ax * inv_k
+        dx_out[i, 1] = ay * inv_k
+        dx_out[i, 2] = az * inv_k
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
 def xsph(x, v, n, mass, rho, start, nbr, normals, offsets, tank_pos, tank_vel, omega, h, c,
-         c_f, total_f, shift, v_out):
+         inv_k, c_f, total_f, shift, v_out):
     """XSPH viscosity, Eq. (17), with the walls' continuum moving rigidly with the tank.
 
     v_out_i = v_i + c [sum_j (m_j / rho_j)(v_j - v_i) W_ij + sum_k F(s_ik)(v_wall - v_i)];
@@ -179,21 +219,23 @@ def xsph(x, v, n, mass, rho, start, nbr, normals, offsets, tank_pos, tank_vel, o
             dx = x[i, 0] - x[j, 0]
             dy = x[i, 1] - x[j, 1]
             dz = x[i, 2] - x[j, 2]
-            w = mass[j] / rho[j] * poly6(dx * dx + dy * dy + dz * dz, h2, c6)
+            w = mass[j] / rho[j] * poly6(dx * dx + dy * dy + dz * dz, h2, c6) * inv_k
             ax += w * (v[j, 0] - v[i, 0])
             ay += w * (v[j, 1] - v[i, 1])
             az += w * (v[j, 2] - v[i, 2])
+        out = 1.0
         for k in range(m):
             s = (normals[k, 0] * x[i, 0] + normals[k, 1] * x[i, 1] + normals[k, 2] * x[i, 2]
                  - offsets[k] + shift)
-            f = halfspace_f(c_f, total_f, s, h)
-            if f > 0.0:
-                rx = x[i, 0] - tank_pos[0]
-                ry = x[i, 1] - tank_pos[1]
-                rz = x[i, 2] - tank_pos[2]
-                ax += f * (tank_vel[0] + omega[1] * rz - omega[2] * ry - v[i, 0])
-                ay += f * (tank_vel[1] + omega[2] * rx - omega[0] * rz - v[i, 1])
-                az += f * (tank_vel[2] + omega[0] * ry - omega[1] * rx - v[i, 2])
+            out *= 1.0 - halfspace_f(c_f, total_f, s, h) / total_f
+        f = total_f * (1.0 - out) * inv_k  # the walls' union, as in the density
+        if f > 0.0:
+            rx = x[i, 0] - tank_pos[0]
+            ry = x[i, 1] - tank_pos[1]
+            rz = x[i, 2] - tank_pos[2]
+            ax += f * (tank_vel[0] + omega[1] * rz - omega[2] * ry - v[i, 0])
+            ay += f * (tank_vel[1] + omega[2] * rx - omega[0] * rz - v[i, 1])
+            az += f * (tank_vel[2] + omega[0] * ry - omega[1] * rx - v[i, 2])
         v_out[i, 0] = v[i, 0] + c * ax
         v_out[i, 1] = v[i, 1] + c * ay
         v_out[i, 2] = v[i, 2] + c * az
@@ -210,6 +252,33 @@ def rest_denominator(spacing: float, h: float) -> float:
     return float(np.sum(dwdr * dwdr))
 
 
+def lattice_kernel_sum(spacing: float, h: float) -> float:
+    """The poly6 density of a simple cubic lattice of spacing d (self included), over rho0."""
+    off = lattice_offsets(spacing, h)
+    w = poly6_np(np.linalg.norm(off, axis=1), h).sum() + poly6_np(0.0, h)
+    return float(w * spacing ** 3)
+
+
+def xsph_fraction(viscosity: float, dt: float) -> float:
+    """XSPH coefficient of a substep of dt seconds: cfg.viscosity is the fraction per
+    REFERENCE_DT, so c = 1 - (1 - viscosity)^(dt / REFERENCE_DT) (the same decay per second
+    whatever the substeps; exactly so for a velocity difference the smoothing removes at rate
+    c per step)."""
+    if viscosity <= 0.0:
+        return 0.0
+    if viscosity >= 1.0:
+        return 1.0
+    return -math.expm1(dt / REFERENCE_DT * math.log1p(-viscosity))
+
+
+def scorr_multiplier(k: float, dt: float, iterations: int) -> float:
+    """s_corr of one iteration, in units of lambda_ref: cfg.pbf_scorr is the sum over the
+    iterations of a substep of REFERENCE_DT; an artificial pressure is a force, so a substep of
+    dt gets (dt / REFERENCE_DT)^2 of it (the same acceleration whatever the substeps), spread
+    evenly over its iterations (the same whatever pbf_iterations)."""
+    return k * (dt / REFERENCE_DT) ** 2 / max(1, iterations)
+
+
 class PBF(FluidModel):
     """Position Based Fluids (the accurate model): see the module header.
 
@@ -218,29 +287,91 @@ class PBF(FluidModel):
     """
 
     name = 'pbf'
+    wall_union = True
 
     def __init__(self, sim) -> None:
         super().__init__(sim)
         cap = sim.state.capacity
         self.lam = np.zeros(cap)
         self.lam_sum = np.zeros(cap)
+        # the rest lattice's poly6 sum is kernel_sum rho0 (1.0098 at h = 2 d); the solver's
+        # density is divided by it, so that the lattice the scenes spawn is at rest
+        self.kernel_sum = lattice_kernel_sum(self.spacing, self.h)
+        self.inv_k = 1.0 / self.kernel_sum
         s0 = rest_denominator(self.spacing, self.h)
         # w (m / rho0)^2 S0 is the rest denominator of Eq. (9) for equal masses.
-        self.denominator0 = s0 * self.mass / self.rho0 ** 2
+        self.denominator0 = s0 * self.mass / self.rho0 ** 2 * self.inv_k ** 2
         self.eps = EPS_REL * self.denominator0
         self.lambda_ref = 1.0 / self.denominator0
         self.scorr_w = float(poly6_np(SCORR_DQ * self.h, self.h))
         self.last_iterations = 0
+        self.rest_iterations = 0  # passes of the last relax() of new water
+        self._relaxed = 0  # rows already relaxed
 
     def reset(self) -> None:
         super().reset()
         self.lam[:] = 0.0
         self.lam_sum[:] = 0.0
         self.last_iterations = 0
+        self.rest_iterations = 0
+        self._relaxed = 0
+
+    def settle_new(self) -> None:
+        """Adopt new rows and relax them to the rest density (relax(): positions only).
+
+        Called by the water scenes right after they spawn and at the start of every substep
+        (spawns from elsewhere); never from a measure. Why: the solver removes any compression
+        within one substep and the velocity update turns that move into a speed ~ C h / dt, so
+        compression present before the water moves (the lattice's second layer at a wall,
+        +0.15 % per wall, the spawn jitter, up to +1.4 %) would start still water moving, the
+        faster the smaller the substep.
+        """
+        self.adopt()
+        n = self.sim.state.n
+        if n < self._relaxed:
+            self._relaxed = 0
+        if n > self._relaxed:
+            self.rest_iterations = self.relax(self._relaxed)
+            self._relaxed = n
+
+    def relax(self, first: int = 0, tol: float = REST_TOL, max_iter: int = REST_MAX_ITER
+              ) -> int:
+        """Move rows first..n (the others fixed; velocities untouched) by density-constraint
+        passes until no particle is compressed by more than ``tol`` (C = rho / rho0 - 1), or
+        after ``max_iter`` passes. Returns the passes made."""
+        st, tk = self.sim.state, self.sim.tank
+        n = st.n
+        if n <= first:
+            return 0
+        pw, sw = self.poly6_wall, self.spiky_wall
+        normals, offsets = tk.world_normals, tk.world_offsets
+        start, nbr = octree.neighbor_csr(st.pos, 0.0, n, extra=self.h * (1.0 + RELAX_SKIN))
+        ref = st.pos[:n].copy()
+        passes = 0
+        while True:
+            if base.max_displacement(st.pos, ref, n) > 0.5 * RELAX_SKIN * self.h:
+                start, nbr = octree.neighbor_csr(st.pos, 0.0, n,
+                                                 extra=self.h * (1.0 + RELAX_SKIN))
+                ref = st.pos[:n].copy()
+            pbf_lambda(st.pos, n, st.mass, st.inv_mass, start, nbr, normals, offsets, self.h,
+                       self.rho0, self.inv_k, pw.F, pw.total, sw.A, self.shift, self.eps,
+                       self.rho, self.lam)
+            worst = float(self.rho[first:n].max()) / self.rho0 - 1.0
+            if passes >= max_iter or worst <= tol:
+                return passes
+            pbf_delta(st.pos, n, st.mass, st.inv_mass, start, nbr, normals, offsets, self.h,
+                      self.rho0, self.inv_k, pw.F, pw.total, sw.A, self.shift, self.lam, 0.0,
+                      self.scorr_w, self.dx)
+            st.pos[first:n] += self.dx[first:n]
+            self.project()
+            passes += 1
 
     def _substep(self, dt: float) -> None:
         st, tk, cfg = self.sim.state, self.sim.tank, self.sim.cfg
         n = st.n
+        t0 = _time.perf_counter()
+        self.settle_new()
+        self._timed('settle', t0)
         t0 = _time.perf_counter()
         base.predict(st.pos, st.vel, self.xprev, n, self._gz(), dt)
         self.project()
@@ -249,19 +380,21 @@ class PBF(FluidModel):
         t0 = _time.perf_counter()
         pw, sw = self.poly6_wall, self.spiky_wall
         normals, offsets = tk.world_normals, tk.world_offsets
-        scorr = cfg.pbf_scorr * self.lambda_ref
+        scorr = scorr_multiplier(cfg.pbf_scorr, dt, cfg.pbf_iterations) * self.lambda_ref
         self.lam_sum[:n] = 0.0
         it = 0
         for it in range(1, cfg.pbf_iterations + 1):
             pbf_lambda(st.pos, n, st.mass, st.inv_mass, start, nbr, normals, offsets, self.h,
-                       self.rho0, pw.F, pw.total, sw.A, self.shift, self.eps, self.rho, self.lam)
+                       self.rho0, self.inv_k, pw.F, pw.total, sw.A, self.shift, self.eps,
+                       self.rho, self.lam)
             if cfg.pbf_tolerance > 0.0:
                 mean, _ = base.compression_error(self.rho, n, self.rho0)
                 if mean < cfg.pbf_tolerance:
                     it -= 1
                     break
             pbf_delta(st.pos, n, st.mass, st.inv_mass, start, nbr, normals, offsets, self.h,
-                      self.rho0, sw.A, self.shift, self.lam, scorr, self.scorr_w, self.dx)
+                      self.rho0, self.inv_k, pw.F, pw.total, sw.A, self.shift, self.lam, scorr,
+                      self.scorr_w, self.dx)
             base.add_scaled(st.pos, self.dx, n, 1.0)
             self.lam_sum[:n] += self.lam[:n]
             self.project()
@@ -271,17 +404,23 @@ class PBF(FluidModel):
         base.velocity_from_positions(st.pos, self.xprev, st.vel, n, dt)
         self.density(start, nbr, self.rho)
         self.last_error = base.compression_error(self.rho, n, self.rho0)
-        # XSPH's c is per base substep (cfg.dt / cfg.substeps): extra CFL substeps do not add
-        # viscosity.
-        c = cfg.viscosity * dt * cfg.substeps * cfg.rate_hz
+        # XSPH's c per substep: cfg.viscosity per REFERENCE_DT, a rate independent of substeps
+        c = xsph_fraction(cfg.viscosity, dt)
         if c > 0.0:
             xsph(st.pos, st.vel, n, st.mass, self.rho, start, nbr, normals, offsets, tk.position,
-                 tk.velocity, tk.omega, self.h, min(c, 1.0), pw.F, pw.total, self.shift,
+                 tk.velocity, tk.omega, self.h, c, self.inv_k, pw.F, pw.total, self.shift,
                  self.vtmp)
             st.vel[:n] = self.vtmp[:n]
-        self.pressure_pa[:n] = -self.lam_sum[:n] * (self.rho0 / (self.mass * dt * dt))
+        self.pressure_pa[:n] = -self.lam_sum[:n] * (self.rho0 * self.inv_k
+                                                    / (self.mass * dt * dt))
         self.finish()
         self._timed('viscosity', t0)
+
+    def density(self, start: np.ndarray, nbr: np.ndarray, out: np.ndarray) -> None:
+        """The solver's density: poly6 with the walls' union, over kernel_sum (so the spawned
+        lattice is at rho0) [kg/m^3]."""
+        super().density(start, nbr, out)
+        out[: self.sim.state.n] *= self.inv_k
 
     def metrics(self) -> dict:
         out = super().metrics()
