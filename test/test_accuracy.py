@@ -8,6 +8,7 @@ import math
 import pytest
 
 from water_tank_sim.benchmarks import accuracy
+from water_tank_sim.fluids import pbf
 
 # A tiny plan: two settings per model (the reference first), a few ticks each. No timing is
 # asserted: the machine is shared.
@@ -67,12 +68,23 @@ def test_tiny_sweep_measures_are_finite_and_sane(report):
 
 def test_pareto_marking_per_model(report):
     """Each model has a Pareto-best row; a reference is left out where the primary error is
-    measured against it (clavet's dam_break: 0 by definition), kept where it is analytic."""
+    measured against it (the fluids' dam_break: 0 by definition), kept where it is analytic."""
     rows, _ = report
     for model in accuracy.MODELS:
         assert any(r.pareto for r in rows if r.setting.model == model)
-    assert accuracy.ranked(rows[0]) and accuracy.ranked(rows[3])  # balls, pbf: analytic
-    assert not accuracy.ranked(rows[5]) and not rows[5].pareto
+    assert accuracy.ranked(rows[0])  # balls: analytic
+    for i in (3, 5):  # pbf, clavet: against the reference
+        assert not accuracy.ranked(rows[i]) and not rows[i].pareto
+
+
+def test_pbf_gate_column_is_relaxed():
+    """The dam column every pbf setting starts from carries no compression (a finer setting
+    would release it within its first substep, at a speed ~ 1 / dt)."""
+    plan = accuracy.Plan({}, settle_duration=0.2)
+    col = accuracy.gate_column('pbf', plan)
+    sim = accuracy._dam_sim(accuracy.Setting('pbf', 'grid', 4, 4), col)
+    rho, _ = sim.fluid.measure_density()
+    assert rho.max() / sim.fluid.rho0 - 1 < 2 * pbf.REST_TOL
 
 
 def test_report_files(report):

@@ -17,7 +17,8 @@
 # setting (finer than every swept one). Fluids: rho0 and the hydrostatic profile (analytic),
 # and for the dam_break the reference setting's run. The dam break of every setting starts
 # from one state, the column settled behind a gate with the scene defaults (a convergence
-# study needs one initial state; the lattice itself is not at rest, see start_speed_m_s). The
+# study needs one initial state; PBF's column is then relaxed to its rest density, so that no
+# setting starts with the compression its finite iterations leave; see gate_column). The
 # reference is also run from a copy of that state moved by PERTURBATION spacings ('seed' row):
 # its difference from the reference is the noise floor of the chaotic statistics.
 #
@@ -58,18 +59,21 @@ STILL = {'tank_size': (0.4, 0.4, 0.4), 'radius': 0.02, 'fluid_depth': 0.2, 'tilt
 SAMPLE_EVERY = 0.1  # [s] between profile and density samples
 GAS_SPEED = 1.5     # [m/s] initial speed of the elastic gas
 FLOOR_ERROR = 1e-17  # errors are drawn at least this large on the log axis
-CONVERGENCE = {'balls': 'com_err_m', 'pbf': 'dam_err_rel', 'clavet': 'dam_err_rel'}
+# The errors whose convergence tables (substeps x iterations) the report prints, after PRIMARY.
+CONVERGENCE = {'balls': ('com_err_m',),
+               'pbf': ('dam_err_rel', 'rest_density_error_mean', 'start_speed_m_s'),
+               'clavet': ('dam_err_rel',)}
 VS_REFERENCE = ('com_err_m', 'ke_err_rel', 'profile_err', 'front_err_rel', 'height_err_rel',
                 'dam_err_rel')  # the errors measured against the reference run
+GATE_RELAX_ITER = 5000  # pbf: passes allowed to relax the gate column (PBF.relax)
 PERTURBATION = 1e-3  # noise-floor run: the dam column moved by this many spacings (RMS)
-# The error each model's Pareto marking and plot use. PBF's dam_break does not converge toward
-# its finest setting (README, "Accuracy against run time"), so PBF is ranked by its density
-# error against rho0 (what its iterations buy), the worse of flow and rest; its dam_break
-# errors are still reported.
-PRIMARY = {'balls': 'gas_energy_drift_rel', 'pbf': 'density_error_rel', 'clavet': 'dam_err_rel'}
+# The error each model's Pareto marking and plot use: for both fluids the dam_break against the
+# reference setting (it converges with the time step; before issue #6 PBF's did not and PBF was
+# ranked by its density error, still reported as its second error).
+PRIMARY = {'balls': 'gas_energy_drift_rel', 'pbf': 'dam_err_rel', 'clavet': 'dam_err_rel'}
 PRIMARY_TEXT = {
     'balls': '|E(T)/E0 - 1|, elastic gas (analytic: E conserved)',
-    'pbf': 'mean density error, worse of dam_break and rest (analytic: rho0)',
+    'pbf': 'dam_break front + column height vs reference [a]',
     'clavet': 'dam_break front + column height vs reference [a]',
 }
 
@@ -443,8 +447,9 @@ def gate_column(model: str, plan: Plan) -> np.ndarray:
     """The dam column settled behind a gate: positions [m, dam tank frame], lattice order.
 
     Still water of depth 2a in a tank a wide (the dam's region), settled with the scene
-    defaults of the model for plan.settle_duration and stopped, shifted against the -x wall of
-    the dam tank. Every setting of the model starts its dam break from this same state.
+    defaults of the model for plan.settle_duration and stopped (pbf: and relaxed to the rest
+    density), shifted against the -x wall of the dam tank. Every setting of the model starts
+    its dam break from this same state.
     """
     a = DAM['dam_width']
     size = DAM['tank_size']
@@ -452,6 +457,12 @@ def gate_column(model: str, plan: Plan) -> np.ndarray:
                                   'radius': DAM['radius'], 'fluid_depth': 2 * a,
                                   'tilt_time': 1000.0}))
     _settle(gate, plan.settle_duration, Row(Setting(model, 'gate', 0, None)))
+    if model == 'pbf':
+        # PBF's finite iterations leave a compression in the settled column (up to ~3 % at
+        # the floor with the defaults) that depends on the setting; a finer setting would
+        # release it within its first substep as a speed ~ 1 / dt. The column is relaxed to
+        # the rest density (positions only), so every setting starts without stored energy.
+        gate.fluid.relax(0, max_iter=GATE_RELAX_ITER)
     pts = gate.tank.to_tank(gate.state.pos[: gate.state.n])
     pts[:, 0] += -size[0] / 2 + a / 2
     return pts
@@ -631,11 +642,12 @@ COLUMNS = {
               'dense e=1 dE/E'), ('apex_err_rel', 'apex vs e^2'), ('freefall_err_m',
               'free fall [m]'), ('pair_momentum_err_rel', 'pair dp'), ('com_err_m', 'COM [m]'),
               ('ke_err_rel', 'KE'), ('profile_err', 'profile')),
-    'pbf': (('density_error_rel', 'rho'), ('dam_err_rel', 'dam [a]'), ('front_err_rel', 'front [a]'), ('height_err_rel',
-            'height [a]'), ('com_err_m', 'COM [m]'), ('ke_err_rel', 'KE'), ('profile_err',
-            'profile'), ('dam_density_error_mean', 'dam rho mean'), ('dam_density_error_max',
-            'dam rho max'), ('rest_density_error_mean', 'rest rho mean'),
-            ('rest_density_error_max', 'rest rho max'), ('hydrostatic_err_rel', 'hydrostatic'),
+    'pbf': (('dam_err_rel', 'dam [a]'), ('density_error_rel', 'rho'),
+            ('front_err_rel', 'front [a]'), ('height_err_rel', 'height [a]'),
+            ('com_err_m', 'COM [m]'), ('ke_err_rel', 'KE'), ('profile_err', 'profile'),
+            ('dam_density_error_mean', 'dam rho mean'), ('dam_density_error_max', 'dam rho max'),
+            ('rest_density_error_mean', 'rest rho mean'), ('rest_density_error_max',
+            'rest rho max'), ('hydrostatic_err_rel', 'hydrostatic'),
             ('start_speed_m_s', 'start [m/s]')),
 }
 COLUMNS['clavet'] = COLUMNS['pbf']
@@ -665,7 +677,7 @@ def table(rows: list[Row], model: str, keys: tuple[tuple[str, str], ...] | None 
 
 
 SUMMARY_KEYS = {'balls': ('gas_energy_drift_rel', 'com_err_m'),
-                'pbf': ('density_error_rel', 'dam_err_rel'),
+                'pbf': ('dam_err_rel', 'density_error_rel'),
                 'clavet': ('dam_err_rel', 'density_error_rel')}
 
 
@@ -673,7 +685,7 @@ def summary(rows: list[Row]) -> str:
     """The Pareto-best rows, the scene defaults and the references of every model (Markdown).
 
     Columns: the primary error, and a second one (balls: cube_drop COM against the reference;
-    pbf: dam_break against the reference; clavet: density error against rho0).
+    pbf and clavet: density error against rho0).
     """
     head = ['model', 'setting', 'substeps/s', 'wall s per sim s', 'primary error',
             'second error', 'Pareto-best', 'scene default']
@@ -770,7 +782,7 @@ def markdown(rows: list[Row], plan: Plan, seconds: float, command: str,
                 f'{reference_text(plan, model)}. Pareto-best: {", ".join(best) or "-"}.'
                 + _model_note(model, plan), '',
                 table(rows, model), '']
-        for key in dict.fromkeys((PRIMARY[model], CONVERGENCE[model])):
+        for key in dict.fromkeys((PRIMARY[model], *CONVERGENCE[model])):
             what = 'against the reference' if key in VS_REFERENCE else 'analytic'
             out += [f'`{key}` ({what}) by setting, grid with the CFL rule on:', '',
                     convergence(rows, model, key), '']
@@ -792,14 +804,14 @@ LEGEND = """\
   (one diameter) than in the reference. Its wall time is the balls' cost axis.
 - Fluids, dam_break (a = 0.12 m, 1,024 particles) against the reference setting: *front*,
   *height* RMS over ticks of the surge front / column height difference, over a; *dam* =
-  sqrt((front^2 + height^2) / 2) (clavet's primary error); *COM*, *KE*, *profile* as for the
+  sqrt((front^2 + height^2) / 2) (the fluids' primary error); *COM*, *KE*, *profile* as for the
   balls (the flow after the wall impact is chaotic); *dam rho mean / max* the time mean of the
   mean and the worst max density error against rho0 (fluids/measures.py convention, every
   0.1 s). Its wall time is the fluids' cost axis.
 - Fluids, still water (0.4 m cube, 0.2 m deep, 500 particles) after settling: *rest rho mean /
   max* density error against rho0; *hydrostatic* max over 4 depth bins |p - rho0 g depth| /
   (rho0 g D) of the model's pressure output against the hydrostatic profile. *rho* = the
-  larger of *dam rho mean* and *rest rho mean* (pbf's primary error).
+  larger of *dam rho mean* and *rest rho mean* (the fluids' second error).
 - *seed* rows: the reference again, balls with another spawn jitter seed, fluids from the
   same column moved by 1e-3 spacings; their errors against the reference are the noise floor
   of the statistics (chaos), below which a difference means nothing.
