@@ -13,7 +13,7 @@ from scipy import integrate
 
 from water_tank_sim import octree
 from water_tank_sim.errors import ConfigError
-from water_tank_sim.fluids import FLUID_MODELS, clavet, kernels, measures
+from water_tank_sim.fluids import FLUID_MODELS, clavet, kernels, measures, pbf, water_scenes
 from water_tank_sim.fluids.base import wall_shift
 from water_tank_sim.quaternion import quat_to_axis_angle
 from water_tank_sim.scenes import SCENES
@@ -210,6 +210,87 @@ def test_pbf_reports_density_error_every_substep():
     assert sim.fluid.last_iterations == sim.cfg.pbf_iterations
     assert sim.metrics()['solver_iterations'] == sim.cfg.pbf_iterations
     assert sim.fluid.last_error[1] >= sim.fluid.last_error[0] >= 0.0
+
+
+# ------------------------------------------------------------------------------ pbf and dt
+def _fastest_after(sim: Simulator, duration: float) -> float:
+    sim.run(duration)
+    return float(np.linalg.norm(sim.state.vel[:sim.state.n], axis=1).max())
+
+
+def test_pbf_still_lattice_stays_still_at_any_substeps():
+    """The spawned lattice without gravity does not start moving, however small the substep.
+    Before issue #6 the walls' summed half-spaces (+11 % in a corner), the lattice's 1 %
+    excess of the poly6 sum and the spawn jitter were removed in one substep and became a
+    speed ~ 1 / dt: 0.25 m/s at 1 substep, 2.3 m/s at 16 after 0.1 s."""
+    speeds = {}
+    for subs in (1, 16):
+        speeds[subs] = _fastest_after(still('pbf', gravity=0.0, substeps=subs), 0.1)
+        # without the artificial pressure (which pushes the free surface out) it is at rest
+        assert _fastest_after(still('pbf', gravity=0.0, substeps=subs, pbf_scorr=0.0),
+                              0.1) < 0.005
+    assert max(speeds.values()) < 0.05, speeds
+    assert speeds[16] < 1.5 * speeds[1], speeds  # s_corr is a force: the same at any dt
+
+
+def test_pbf_walls_meet_as_a_union():
+    """Where walls meet, the unjittered lattice is not over-dense (summed half-spaces gave
+    +4 % at an edge and +11 % in a corner); no lattice site is more than 0.5 % compressed."""
+    sim = still('pbf', spawn_jitter=0.0)
+    lo, hi = water_scenes.tank_box(sim)
+    hi = hi.copy()
+    hi[2] = lo[2] + 0.2
+    pts = water_scenes.lattice(sim, lo, hi)
+    n = sim.state.n
+    assert len(pts) == n
+    sim.state.pos[:n] = sim.tank.to_world(pts)
+    rho, _ = sim.fluid.measure_density()
+    dev = rho / sim.fluid.rho0 - 1.0
+    assert dev.max() < 0.005
+    corner = np.argmin(np.linalg.norm(pts - (lo + sim.cfg.radius), axis=1))
+    assert -0.02 < dev[corner] < 0.005
+    interior = np.argmin(np.linalg.norm(pts - np.array([0.0, 0.0, -0.1]) - 0.02, axis=1))
+    assert dev[interior] == pytest.approx(0.0, abs=1e-9)  # normalised by the lattice sum
+
+
+def test_pbf_xsph_viscosity_is_a_rate_per_second():
+    """cfg.viscosity is the XSPH fraction per REFERENCE_DT: two half substeps remove as much as
+    one whole; and a shear flow decays the same at 1 and at 8 substeps (before issue #6 the
+    viscosity per second grew with `substeps`)."""
+    for c in (0.05, 0.3):
+        whole = pbf.xsph_fraction(c, pbf.REFERENCE_DT)
+        half = pbf.xsph_fraction(c, pbf.REFERENCE_DT / 2)
+        assert whole == pytest.approx(c, rel=1e-12)
+        assert 1 - (1 - half) ** 2 == pytest.approx(whole, rel=1e-12)
+    assert pbf.xsph_fraction(0.0, 0.01) == 0.0 and pbf.xsph_fraction(1.0, 0.01) == 1.0
+    ke = {}
+    for subs in (2, 8):
+        sim = still('pbf', gravity=0.0, substeps=subs, cfl=0.0, pbf_scorr=0.0)
+        n = sim.state.n
+        y = sim.state.pos[:n, 1]
+        sim.state.vel[:n, 0] = 0.02 * np.sin(2 * np.pi * y / 0.2)  # shear, divergence-free
+        e0 = sim.state.kinetic_energy()
+        sim.run(0.3)
+        ke[subs] = sim.state.kinetic_energy() / e0
+    assert ke[2] < 0.8  # it does decay
+    assert ke[8] == pytest.approx(ke[2], rel=0.05), ke  # before: 4x the rate at 8 substeps
+
+
+def test_pbf_scorr_is_a_force():
+    """The artificial pressure per iteration scales with dt^2 and spreads over iterations."""
+    dt = pbf.REFERENCE_DT
+    assert pbf.scorr_multiplier(0.004, dt, 1) == pytest.approx(0.004)
+    assert pbf.scorr_multiplier(0.004, dt / 2, 4) == pytest.approx(0.004 / 16)
+
+
+def test_pbf_new_water_is_relaxed_to_rest_density():
+    """Spawned water starts with no particle compressed by more than REST_TOL (relax moves
+    positions only; velocities are untouched)."""
+    sim = still('pbf', gravity=0.0)
+    rho, _ = sim.fluid.measure_density()
+    assert rho.max() / sim.fluid.rho0 - 1 < 2 * pbf.REST_TOL
+    assert sim.fluid.rest_iterations > 0
+    assert not sim.state.vel[:sim.state.n].any()
 
 
 # ------------------------------------------------------------------------------ walls

@@ -108,7 +108,9 @@ SPECS: tuple[ParamSpec, ...] = (
     _spec('fluid_stiffness', 1.0, 'clavet: pressure stiffness as a multiple of the default k, '
           'whose sound speed is 10*sqrt(2*g*H) (H the tank height); c grows as its square '
           'root and the substeps per tick with c', lo=0.01, hi=1000.0, live=True),
-    _spec('viscosity', 0.05, 'pbf: XSPH viscosity c; clavet: linear viscosity sigma scale',
+    _spec('viscosity', 0.05, 'pbf: XSPH viscosity, the fraction of the velocity difference to '
+          'the neighbours removed per 1/240 s (a rate: independent of substeps); clavet: linear '
+          'viscosity sigma scale',
           lo=0.0, hi=1.0, live=True),
     _spec('pbf_iterations', 4, 'pbf: density constraint iterations per substep', lo=1, hi=100,
           live=True),
@@ -118,7 +120,8 @@ SPECS: tuple[ParamSpec, ...] = (
     _spec('pbf_tolerance', 0.0, 'pbf: stop iterating once the mean density error is below '
           'this (0 = always pbf_iterations)', lo=0.0, hi=0.5, live=True),
     _spec('pbf_scorr', 0.004, 'pbf: artificial pressure s_corr, as the compression whose '
-          'multiplier it equals at |r| = 0.2 h (0 = off)', lo=0.0, hi=1.0, live=True),
+          'multiplier it equals at |r| = 0.2 h, summed over the iterations of a 1/240 s substep '
+          '(a force: a substep dt gets (240 dt)^2 of it; 0 = off)', lo=0.0, hi=1.0, live=True),
     _spec('fluid_depth', 0.3, 'tilt: depth of the still water at t = 0 [m, tank frame]',
           lo=0.0, hi=100.0),
     _spec('dam_width', 0.25, 'dam_break: width a of the water column at the -x wall [m]; its '

@@ -9,7 +9,7 @@
 # Walls are the analytic half-space continuum of kernels.py, shifted by a calibrated distance
 # so that the first lattice layer at a wall has the interior's density (see wall_shift()).
 # Where walls meet, the sum of half-spaces counts the region behind both twice (+4 % poly6
-# density at a lattice edge, +11 % in a corner); a model with wall_union = True (clavet) takes
+# density at a lattice edge, +11 % in a corner); a model with wall_union = True (both) takes
 # the union instead, T (1 - prod_k (1 - F_k / T)), in its solver and in its reported density.
 # Positions stay at least r from every wall (hard projection, as for the balls).
 # Pair loops are compiled with fastmath (LLVM may reorder each row's sums: ~1.8x); the code

@@ -2,36 +2,59 @@
 
 # Method: Macklin & Müller, "Position Based Fluids", ACM TOG 32(4), 2013, Algorithm 1, per
 # substep dt:
+#   0. new water (spawned since the last substep) is first relaxed to rest (Time step, below)
 #   1. v += g dt; x* = x + v dt; project x* into the walls               (Alg. 1, lines 1-4)
 #   2. neighbour rows of x* (octree), reused by every iteration          (line 5-7)
 #   3. iterate (cfg.pbf_iterations, or until the mean density error is below cfg.pbf_tolerance):
-#        rho_i = sum_j m_j W_ij + wall                                    Eq. (2)
+#        rho_i = (sum_j m_j W_ij + wall) / K                              Eq. (2)
 #        C_i = max(rho_i / rho0 - 1, 0)                                  Eq. (1), unilateral
 #        lambda_i = -C_i / (sum_k w_k |grad_k C_i|^2 + eps)              Eq. (8), (9), (11)
-#        dx_i = w_i lambda_i grad_wall + (1/rho0) sum_j (w_i m_j lambda_i + lambda_j + s_corr)
-#               grad W_ij                                                 Eq. (12)-(14)
+#        dx_i = w_i lambda_i grad_wall + (1/(K rho0)) sum_j (w_i m_j lambda_i + lambda_j
+#               + s_corr) grad W_ij                                       Eq. (12)-(14)
 #        x* += dx; project x* into the walls (positions only)            (lines 8-19)
 #   4. v = (x* - x) / dt                                                  (line 21)
-#   5. XSPH: v_i += c sum_j (m_j / rho_j)(v_j - v_i) W_ij + c F_i (v_wall - v_i)   Eq. (17)
+#   5. XSPH: v_i += c sum_j (m_j / rho_j)(v_j - v_i) W_ij / K + c F_i (v_wall - v_i)  Eq. (17)
 #   6. x = x*; final walls.clamp_inside (safety: never leaves the tank)
 # Vorticity confinement (Eq. 15-16) is not used: the tank scenes want settling, not energy.
 #
 # SI units, arbitrary masses: with w = 1/m the PBD weights, lambda has units kg m^2. The
 # constraint is unilateral (C clamped at 0) so a surface particle with a density deficit is not
-# pulled in; the artificial pressure s_corr = -k (W_ij / W(0.2 h))^4 lambda_ref (Eq. 13) keeps
-# particles from pairing; k is dimensionless here (cfg.pbf_scorr): the lambda of a compression k
-# in the rest lattice, lambda_ref = rho0^2 / (m S0). With the clamp there is no tension to
-# cause pairing, so the default k = 0.001 is small (k = 0.1 visibly roughens the surface).
+# pulled in; the artificial pressure s_corr = -k' (W_ij / W(0.2 h))^4 lambda_ref (Eq. 13) keeps
+# particles from pairing, lambda_ref = rho0^2 / (m S0) being the lambda of a unit compression
+# in the rest lattice. With the clamp there is no tension to cause pairing, so it is small.
 # eps (constraint force mixing, Eq. 11) is EPS_REL times the rest-lattice denominator, so it
 # is independent of units and resolution.
-# The walls are the rest-fluid continuum of kernels.py: they add rho0 F(s) to the density and
-# -A(s) n to grad_i C_i, so the solver itself keeps particles off the planes (no pile-up on one
-# plane) and the projection is only the hard limit. Because walls act on positions only, the
-# velocity update of step 4 carries the wall's motion; no velocity is reflected.
-# Pressure: p_i = -(rho0 / (m dt^2)) sum_iterations lambda_i (the SPH pressure that would make
-# the same displacement in one step). At rest it grows monotonically with depth, ~1.3-1.5 times
-# rho0 g depth at the test resolution: a multiplier, not a measured pressure (the floor reacts
-# to lambda_i alone, and Jacobi iterations overshoot before the clamp stops them).
+# K = kernel_sum: the poly6 sum of the rest lattice over rho0 (1.0098 at h = 2 d). The solver's
+# density (and the reported one) is divided by it, so the lattice the scenes spawn, each
+# particle a cube d^3 of mass rho0 d^3, is at rho0 (and its volume is the reported n d^3).
+# The walls are the rest-fluid continuum of kernels.py: they add rho0 T (1 - prod_k (1 - F(s_k)
+# / T)) to the density, the union of their half-spaces (T = F's whole-support value; exact for
+# one wall, and where walls meet the region behind both is counted once: the sum counted +4 %
+# at a lattice edge, +11 % in a corner), and its gradient -sum_k A(s_k) n_k prod_{l != k} (1 -
+# F(s_l) / T) to grad_i C_i (wall_gradient), so the solver itself keeps particles off the
+# planes (no pile-up on one plane) and the projection is only the hard limit. Because walls
+# act on positions only, the velocity update of step 4 carries the wall's motion; no velocity
+# is reflected.
+# Time step. The solve removes a compression within one substep, and step 4 turns that move
+# into a speed ~ C h / dt: so whatever compression the positions have before the water moves
+# must be ~0, or still water starts moving the faster the smaller dt is. Hence the union at
+# the walls, K, and step 0: new water is relaxed (relax(): the same passes, positions only,
+# the older rows fixed) until no particle is compressed by more than REST_TOL; it moves by
+# < 1 % of d (the lattice's second layer at a wall is +0.15 % per wall, the spawn jitter up
+# to +1.4 %). The knobs are physical rates, independent of the substeps: cfg.viscosity is the
+# XSPH fraction per REFERENCE_DT = 1/240 s (the default 4 substeps at 60 Hz), a substep of
+# dt uses c = 1 - (1 - viscosity)^(dt / REFERENCE_DT) (xsph_fraction); cfg.pbf_scorr is k,
+# the s_corr multiplier summed over the iterations of a substep of REFERENCE_DT, and an
+# artificial pressure is a force, so a substep of dt gets k' = k (dt / REFERENCE_DT)^2 /
+# iterations per iteration (scorr_multiplier; default k = 0.004, the former 0.001 per
+# iteration at 4 iterations of 1/240 s). With finite iterations the fluid is slightly compressible (a settled column keeps
+# ~3 % at the floor with the defaults), the less so the smaller dt: a state made with one
+# setting and run with a finer one would release that compression at once (benchmarks/
+# accuracy.py relaxes its dam column for this reason).
+# Pressure: p_i = -(rho0 / (K m dt^2)) sum_iterations lambda_i (the SPH pressure that would
+# make the same displacement in one step). At rest it grows monotonically with depth, ~1.3-1.5
+# times rho0 g depth at the test resolution: a multiplier, not a measured pressure (the floor
+# reacts to lambda_i alone, and Jacobi iterations overshoot before the clamp stops them).
 # All passes gather (each particle writes only its own rows): deterministic and parallel.
 
 from __future__ import annotations
@@ -75,9 +98,9 @@ def wall_gradient(normals, offsets, xi, yi, zi, h, c_f, total_f, c_a, shift):
         a = halfspace_even(c_a, s, h)
         if a == 0.0:
             continue
-        for l in range(m):
-            if l != k:
-                sl = (normals[l, 0] * xi + normals[l, 1] * yi + normals[l, 2] * zi - offsets[l]
+        for q in range(m):
+            if q != k:
+                sl = (normals[q, 0] * xi + normals[q, 1] * yi + normals[q, 2] * zi - offsets[q]
                       + shift)
                 a *= 1.0 - halfspace_f(c_f, total_f, sl, h) / total_f
         gx -= a * normals[k, 0]
