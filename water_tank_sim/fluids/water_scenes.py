@@ -151,7 +151,9 @@ _WATER = ('gravity', 'walls', 'tank_motion')
 _COMMON: dict[str, Any] = {'spawn_jitter': 0.02, 'max_particles': 30000}
 
 # Per model: PBF is unconditionally stable, so 4 base substeps suffice (the CFL rule adds more
-# when the water moves); Clavet's substeps follow from its sound speed (clavet.min_substeps: 23
+# when the water moves; with 4 pbf_iterations its dam_break is within the noise floor of the
+# finest setting, docs/accuracy; s8 i1 was as close and faster there, but leaves still water
+# 2.4 % compressed, and cfl 0 fails the stability suite); Clavet's substeps follow from its sound speed (clavet.min_substeps: 23
 # for dam_break_clavet, 15 for tilt_clavet and pour_clavet at 60 Hz), its 8 is only a floor.
 _MODEL: dict[str, dict[str, Any]] = {'pbf': {'substeps': 4}, 'clavet': {'substeps': 8}}
 
