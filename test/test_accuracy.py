@@ -39,6 +39,12 @@ def test_pareto_front_of_known_points():
     assert accuracy.pareto([(1.0, 1.0), (1.0, 1.0)]) == [True, True]  # equal: neither dominates
 
 
+def test_pareto_in_three_dimensions():
+    """(cost, error, error): a point better in one error but worse in the other stays."""
+    pts = [(1.0, 0.1, 0.1), (0.5, 0.05, 0.2), (2.0, 0.2, 0.2), (1.0, 0.1, 0.1)]
+    assert accuracy.pareto(pts) == [True, True, False, True]
+
+
 def test_pareto_ignores_non_finite_points():
     """A NaN or infinite error is never Pareto-best and dominates nothing."""
     assert accuracy.pareto([(1.0, math.nan), (2.0, 1.0), (0.5, math.inf)]) == [False, True, False]
@@ -67,13 +73,12 @@ def test_tiny_sweep_measures_are_finite_and_sane(report):
 
 
 def test_pareto_marking_per_model(report):
-    """Each model has a Pareto-best row; a reference is left out where the primary error is
-    measured against it (the fluids' dam_break: 0 by definition), kept where it is analytic."""
+    """Each model has a Pareto-best row; a reference is left out where an error it is ranked by
+    is measured against it (0 by definition: the balls' COM, the fluids' dam_break)."""
     rows, _ = report
     for model in accuracy.MODELS:
         assert any(r.pareto for r in rows if r.setting.model == model)
-    assert accuracy.ranked(rows[0])  # balls: analytic
-    for i in (3, 5):  # pbf, clavet: against the reference
+    for i in (0, 3, 5):
         assert not accuracy.ranked(rows[i]) and not rows[i].pareto
 
 

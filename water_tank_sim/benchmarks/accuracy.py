@@ -26,7 +26,7 @@
 # (Numba compile / cache load excluded); single-threaded (these sizes are below
 # simulator.PARALLEL_MIN); the fastest of plan.repeats runs. The machine is shared: times still
 # vary by ~20 % between runs. Pareto-best: no other row of the model is at most as slow and at
-# most as wrong in the primary error (PRIMARY), and better in one.
+# most as wrong in both ranked errors (RANK_KEYS: the primary and a second), and better in one.
 
 from __future__ import annotations
 
@@ -71,6 +71,10 @@ PERTURBATION = 1e-3  # noise-floor run: the dam column moved by this many spacin
 # reference setting (it converges with the time step; before issue #6 PBF's did not and PBF was
 # ranked by its density error, still reported as its second error).
 PRIMARY = {'balls': 'gas_energy_drift_rel', 'pbf': 'dam_err_rel', 'clavet': 'dam_err_rel'}
+# The errors the Pareto marking ranks by, with the wall time: the primary and a second one.
+RANK_KEYS = {'balls': ('gas_energy_drift_rel', 'com_err_m'),
+             'pbf': ('dam_err_rel', 'density_error_rel'),
+             'clavet': ('dam_err_rel', 'density_error_rel')}
 PRIMARY_TEXT = {
     'balls': '|E(T)/E0 - 1|, elastic gas without gravity (analytic: E conserved)',
     'pbf': 'dam_break front + column height vs reference [a]',
@@ -559,36 +563,41 @@ def warm_up(models: tuple[str, ...] = MODELS) -> None:
             run_fluid(s, plan)
 
 
-def pareto(points: list[tuple[float, float]]) -> list[bool]:
-    """Which (cost, error) points no other point dominates (<= in both, < in one).
+def pareto(points: list[tuple[float, ...]]) -> list[bool]:
+    """Which points (cost, error, ...) no other point dominates (<= in all, < in one).
 
     Non-finite points are never Pareto-best and dominate nothing.
     """
-    good = [math.isfinite(c) and math.isfinite(e) for c, e in points]
+    good = [all(math.isfinite(v) for v in p) for p in points]
     out = []
-    for i, (c, e) in enumerate(points):
+    for i, p in enumerate(points):
         if not good[i]:
             out.append(False)
             continue
-        dominated = any(good[j] and c2 <= c and e2 <= e and (c2 < c or e2 < e)
-                        for j, (c2, e2) in enumerate(points) if j != i)
+        dominated = any(good[j] and all(a <= b for a, b in zip(q, p)) and q != p
+                        for j, q in enumerate(points) if j != i)
         out.append(not dominated)
     return out
 
 
 def ranked(row: Row) -> bool:
     """Whether a row takes part in the Pareto marking: not the noise-floor copy, nor the
-    reference when the primary error is measured against it (0 by definition)."""
+    reference when an error it is ranked by is measured against it (0 by definition)."""
     s = row.setting
     return s.series != 'seed' and not (s.series == 'reference'
-                                       and PRIMARY[s.model] in VS_REFERENCE)
+                                       and any(k in VS_REFERENCE for k in RANK_KEYS[s.model]))
 
 
 def mark_pareto(rows: list[Row]) -> None:
-    """Set Row.pareto per model on (wall time per simulated second, primary error)."""
+    """Set Row.pareto per model on (wall time per simulated second, primary error, second
+    error): a setting is Pareto-best when no other is at least as fast and as accurate in both
+    errors and better in one. Two errors, because each model has two things to get right
+    (balls: energy and the pile's motion; fluids: the flow and the density)."""
     for model in MODELS:
         cand = [r for r in rows if r.setting.model == model and ranked(r)]
-        for r, best in zip(cand, pareto([(r.wall_per_sim_s, r.primary) for r in cand])):
+        pts = [(r.wall_per_sim_s, *(r.errors.get(k, math.inf) for k in RANK_KEYS[model]))
+               for r in cand]
+        for r, best in zip(cand, pareto(pts)):
             r.pareto = best
 
 
@@ -684,9 +693,7 @@ def table(rows: list[Row], model: str, keys: tuple[tuple[str, str], ...] | None 
     return '\n'.join(lines)
 
 
-SUMMARY_KEYS = {'balls': ('gas_energy_drift_rel', 'com_err_m'),
-                'pbf': ('dam_err_rel', 'density_error_rel'),
-                'clavet': ('dam_err_rel', 'density_error_rel')}
+SUMMARY_KEYS = RANK_KEYS
 
 
 def summary(rows: list[Row]) -> str:
@@ -773,8 +780,9 @@ def markdown(rows: list[Row], plan: Plan, seconds: float, command: str,
          f'machine ({cores}); every run single-threaded. Wall times are per simulated second, '
          f'measured around `Simulator.step()` after a warm-up (no Numba compilation), the '
          f'fastest of {plan.repeats} run(s), and vary by ~20 % between runs on this machine. '
-         '**Bold** rows are Pareto-best within their model: no other row is both faster and '
-         'more accurate in the primary error. `sN iM` = substeps N, iterations M (pbf: '
+         '**Bold** rows are Pareto-best within their model: no other row is at least as fast '
+         'and at least as accurate in both the primary and the second error, and better in '
+         'one (the plot shows the primary error only). `sN iM` = substeps N, iterations M (pbf: '
          'pbf_iterations); `cfl0` = the CFL rule off, so N is exactly the substeps per tick.'),
         '',
     ]
@@ -858,7 +866,7 @@ def plot(rows: list[Row], path: Path) -> bool:
         _panel(draw, font, [r for r in rows if r.setting.model == model], model,
                k * PANEL[0])
     legend = ('circle: grid (CFL on)   triangle: cfl 0   square: reference   filled: '
-              'Pareto-best   ring: scene default   green line: Pareto front   grey line: noise '
+              'Pareto-best   ring: scene default   green line: front in time and primary error   grey line: noise '
               'floor (reference vs its perturbed copy)')
     draw.text((MARGIN[0], PANEL[1] + 4), legend, fill=(0, 0, 0), font=font)
     img.save(path, optimize=True)
@@ -901,7 +909,11 @@ def _panel(draw: Any, font: Any, rows: list[Row], model: str, x0: int) -> None:
         draw.text((box[0] - 34, y - 6), f'1e{d}', fill=(0, 0, 0), font=font)
     draw.text((x0 + left + 60, h - 18), 'wall time per simulated second [s]', fill=(0, 0, 0),
               font=font)
-    front = sorted((p for p in pts if p[2].pareto), key=lambda p: p[0])
+    front, low = [], math.inf
+    for p in sorted((p for p in pts if p[2].pareto), key=lambda p: p[0]):
+        if p[1] < low:  # the 2-D front (time, primary error) of the Pareto-best rows
+            front.append(p)
+            low = p[1]
     if len(front) > 1:
         draw.line([px(c, e) for c, e, _ in front], fill=(44, 160, 44), width=2)
     seed = [p for p in pts if p[2].setting.series == 'seed']

@@ -111,20 +111,25 @@ def bench_search(sizes: list[int], repeat: int) -> list[dict]:
     return rows
 
 
-BALL_STATES = {'landing': 0.1, 'resting': 0.6}  # [s] after the drop: the block hits the
-# floor (every pair changing, Verlet lists rebuilt often) / stands on the floor as a pile
+BALL_STATES = ('landing', 'resting')
 
 
 def _ball_sim(n: int, state: str = 'landing') -> Simulator:
+    """A cube_drop lattice of ~n balls (r = 1 cm) in a tank 1.3 x 1.3 x 1.5 its size, 0.1 s
+    after it was dropped onto the floor from 4 % of its height ('landing': every pair
+    changing, Verlet lists rebuilt often) or placed on it ('resting': a standing pile)."""
     side = max(2, round(n ** (1 / 3)))
     r = 0.01
-    span = 2 * r * 1.02 * side
+    spacing = 2 * r * 1.02
+    span = spacing * side
+    height = span * 1.5
+    z_rest = -height / 2 + r + spacing * (side - 1) / 2  # bottom layer on the floor
+    z = z_rest + (0.04 * span if state == 'landing' else 0.0)
     cfg = make_config({'scene': 'cube_drop', 'radius': r, 'block': (side, side, side),
-                       'tank_size': (span * 1.3, span * 1.3, span * 1.5),
-                       'block_center': (0.0, 0.0, -0.2 * span),
-                       'max_particles': side ** 3})
+                       'tank_size': (span * 1.3, span * 1.3, height),
+                       'block_center': (0.0, 0.0, z), 'max_particles': side ** 3})
     sim = Simulator(cfg)
-    sim.run(BALL_STATES[state])
+    sim.run(0.1)
     return sim
 
 

@@ -29,9 +29,9 @@ def rss_mb() -> float:
 
 
 def soak(duration: float = 3600.0, spawn_every: float = 60.0, tilt_every: float = 20.0,
-         echo=print) -> dict:
-    """Run the soak; returns its measures (and prints progress every simulated 10 minutes)."""
-    sim = Simulator(make_config({'scene': 'cube_drop', 'max_particles': 20000}))
+         max_particles: int = 20000, echo=print) -> dict:
+    """Run the soak; returns its measures (and prints progress every simulated 5 minutes)."""
+    sim = Simulator(make_config({'scene': 'cube_drop', 'max_particles': max_particles}))
     ticks = int(round(duration * sim.cfg.rate_hz))
     spawn_ticks = int(round(spawn_every * sim.cfg.rate_hz))
     tilt_ticks = int(round(tilt_every * sim.cfg.rate_hz))
@@ -49,7 +49,7 @@ def soak(duration: float = 3600.0, spawn_every: float = 60.0, tilt_every: float 
         out['nonfinite_ticks'] += not m['finite']
         if k == min(int(60 * sim.cfg.rate_hz), ticks // 4):
             rss0 = rss_mb()
-        if k % int(600 * sim.cfg.rate_hz) == 0:
+        if k % int(300 * sim.cfg.rate_hz) == 0:
             echo(f'soak: t={sim.time:.0f} s particles={sim.state.n} rss={rss_mb():.1f} MB '
                  f'wall={time.perf_counter() - t0:.0f} s')
     out.update({'particles': sim.state.n, 'rss_start_mb': rss0 if rss0 else rss_mb(),
@@ -62,12 +62,14 @@ def main(argv: list[str] | None = None) -> int:
     """`water-tank bench soak [--duration S]`: exit 1 if anything escaped or memory grew."""
     p = argparse.ArgumentParser(prog='water-tank bench soak', description=__doc__)
     p.add_argument('--duration', type=float, default=3600.0, help='simulated seconds')
+    p.add_argument('--max-particles', type=int, default=20000,
+                   help='capacity: spawns beyond it are dropped (and counted)')
     args = p.parse_args(argv)
-    r = soak(args.duration)
+    r = soak(args.duration, max_particles=args.max_particles)
     grew = r['rss_end_mb'] - r['rss_start_mb']
     print(f"soak: {r['duration_s']:.0f} s simulated in {r['wall_s']:.0f} s, {r['particles']} "
           f"particles ({r['spawned']} spawned), escaped ticks {r['escaped_ticks']}, non-finite "
-          f"ticks {r['nonfinite_ticks']}, RSS {r['rss_start_mb']:.1f} -> {r['rss_end_mb']:.1f} MB "
+          f"ticks {r['nonfinite_ticks']}, capacity {args.max_particles}, RSS {r['rss_start_mb']:.1f} -> {r['rss_end_mb']:.1f} MB "
           f"({grew:+.1f}), final overlap {100 * r['max_overlap_fraction']:.2f} % of a diameter")
     ok = r['escaped_ticks'] == 0 and r['nonfinite_ticks'] == 0 and grew < 0.1 * r['rss_start_mb']
     return 0 if ok else 1
