@@ -26,6 +26,7 @@ import numpy as np
 
 from .. import octree, walls
 from ..integrate import max_displacement  # noqa: F401  (also used as base.max_displacement)
+from ..integrate import pair_drift_bound
 from . import measures
 from .kernels import (POLY6_NORM, SPIKY_GRAD_NORM, HalfSpace, halfspace_even, halfspace_f,
                       lattice_offsets, poly6, poly6_np, spiky_grad_over_r)
@@ -316,17 +317,18 @@ class FluidModel:
         """CSR rows within (1 + skin) h of the positions they were built on (a Verlet list).
 
         Rows built on positions x0 hold every pair closer than (1 + skin) h there; while no
-        particle has moved further than skin h / 2 from x0 they still hold every pair closer
-        than h, which is all the kernels use (each pair loop skips r >= h). Rebuilt when the
-        count changed or a particle moved further (a reset, a spawn or a teleport trips the same
-        test). The decision depends on the state only, so runs stay deterministic; the extra
+        pair's distance can have changed by more than skin h since x0 (integrate.
+        pair_drift_bound: the two largest displacements relative to the common motion) they
+        still hold every pair closer than h, which is all the kernels use (each pair loop skips
+        r >= h). Rebuilt when the count changed or particles moved further (a reset, a spawn or
+        a teleport trips the same test). The decision depends on the state only, so runs stay deterministic; the extra
         rows do change how each row's sum is grouped (fastmath), so results differ in the last
         bits from a search every substep.
         """
         st = self.sim.state
         n = st.n
         if (self._nbr is not None and n == self._nbr_n and skin == self._nbr_skin
-                and max_displacement(st.pos, self._nbr_pos, n) <= 0.5 * skin * self.h):
+                and pair_drift_bound(st.pos, self._nbr_pos, n) <= skin * self.h):
             return self._nbr
         t0 = _time.perf_counter()
         self._nbr = octree.neighbor_csr(st.pos, 0.0, n, extra=self.h * (1.0 + skin))
