@@ -92,8 +92,12 @@ def _spin_shake(sim: Simulator) -> None:
 
 
 def _spawn_every_tick(sim: Simulator) -> None:
+    # Each tick's block at another place (deterministic in seed and tick): dropped at one
+    # place, every block overlaps the one of the tick before and only its freed layer is
+    # added (1,800 balls in 4 s), so the tank never fills.
     if sim.state.free > 0:
-        sim.spawn_block()  # refused with a count once the tank is full
+        centre = np.random.default_rng([sim.cfg.seed, sim.tick]).uniform(-0.3, 0.3, 3)
+        sim.spawn_block(centre)  # what overlaps, exceeds capacity or the packing is refused
 
 
 CASES: tuple[Case, ...] = (
