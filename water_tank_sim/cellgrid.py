@@ -141,6 +141,21 @@ def _fill_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, offs, out_i, out_
         _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, True, out_i, out_j, offs[a])
 
 
+@nb.njit(cache=True)
+def sort_small(a, lo, hi):
+    """Sort a[lo:hi] in place (insertion sort for the typical short row; np.sort past 32)."""
+    if hi - lo > 32:
+        a[lo:hi].sort()
+        return
+    for k in range(lo + 1, hi):
+        v = a[k]
+        m = k - 1
+        while m >= lo and a[m] > v:
+            a[m + 1] = a[m]
+            m -= 1
+        a[m + 1] = v
+
+
 @nb.njit(cache=True, error_model='numpy')
 def _sort_pairs(pi, pj, n, out_i, out_j):
     """Pairs sorted by (i, j): a counting sort by i, then each (short) row by j."""
@@ -160,13 +175,7 @@ def _sort_pairs(pi, pj, n, out_i, out_j):
         b = start[i + 1]
         for s in range(a, b):
             out_i[s] = i
-        for s in range(a + 1, b):  # insertion sort: rows hold ~10 entries
-            v = out_j[s]
-            t = s - 1
-            while t >= a and out_j[t] > v:
-                out_j[t + 1] = out_j[t]
-                t -= 1
-            out_j[t + 1] = v
+        sort_small(out_j, a, b)
 
 
 @nb.njit(cache=True, error_model='numpy')
@@ -187,15 +196,7 @@ def _csr_from_pairs(pi, pj, n, start, nbr):
         nbr[fill[j]] = i
         fill[j] += 1
     for i in range(n):
-        a = start[i]
-        b = start[i + 1]
-        for s in range(a + 1, b):
-            v = nbr[s]
-            t = s - 1
-            while t >= a and nbr[t] > v:
-                nbr[t + 1] = nbr[t]
-                t -= 1
-            nbr[t + 1] = v
+        sort_small(nbr, start[i], start[i + 1])
 
 
 def grid_dims(plo, phi, diameter, n):

@@ -43,6 +43,7 @@ import numba as nb
 import numpy as np
 
 from . import cellgrid
+from .cellgrid import sort_small as _sort_small
 
 _BITS = 21                      # bits per axis of the quantised coordinates
 _QMAX = (1 << _BITS) - 1        # largest quantised coordinate
@@ -181,21 +182,6 @@ def _gather(pos, radius, lo, scale, sidx, spr, sq):
             spr[s, a] = x
             sq[s, a] = _quant1(x, lo[a], scale)
         spr[s, 3] = radius[i]
-
-
-@nb.njit(cache=True)
-def _sort_small(a, lo, hi):
-    """Sort a[lo:hi] in place (insertion sort for the typical short row)."""
-    if hi - lo > 32:
-        a[lo:hi].sort()
-        return
-    for k in range(lo + 1, hi):
-        v = a[k]
-        m = k - 1
-        while m >= lo and a[m] > v:
-            a[m + 1] = a[m]
-            m -= 1
-        a[m + 1] = v
 
 
 @nb.njit(parallel=True, cache=True)
