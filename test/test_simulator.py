@@ -149,6 +149,40 @@ def test_same_seed_same_arrays():
     assert not np.array_equal(a['pos'], c['pos'])
 
 
+def _cell_order_run(monkeypatch, reorder: bool, seed: int = 3) -> Simulator:
+    from water_tank_sim import simulator as simmod
+    monkeypatch.setattr(simmod, 'REORDER_MIN', 1 if reorder else 10**9)
+    sim = Simulator(scene='cube_drop', seed=seed)
+    sim.run(0.3)
+    sim.spawn_block([0.0, 0.0, 0.3])  # rows appended mid-run: their slots join the order
+    sim.run(0.2)
+    return sim
+
+
+def test_cell_order_keeps_rows_and_physics(monkeypatch):
+    """The solver's working copies in cell order (REORDER_MIN and up) leave the state's rows
+    where they were: the same particle in the same row as without re-ordering, to within the
+    round-off of another Gauss-Seidel order, deterministic, and actually re-ordered."""
+    plain = _cell_order_run(monkeypatch, False)
+    a = _cell_order_run(monkeypatch, True)
+    b = _cell_order_run(monkeypatch, True)
+    n = plain.state.n
+    assert a.state.n == n > 1000
+    assert a._order is not None and not np.array_equal(a._order, np.arange(n))
+    np.testing.assert_array_equal(np.sort(a._order), np.arange(n))
+    np.testing.assert_array_equal(a.state.ids[:n], plain.state.ids[:n])
+    # Another sweep order changes the result by round-off, which impacts amplify in places
+    # within 0.5 s; a particle in the wrong row would be a diameter or more off.
+    d = np.linalg.norm(a.state.pos[:n] - plain.state.pos[:n], axis=1) / plain.cfg.radius
+    print('row displacement vs plain order / r: median %.2e, p99 %.2e, max %.2e'
+          % (np.median(d), np.quantile(d, 0.99), d.max()))
+    assert np.median(d) < 1e-6 and d.max() < 0.05
+    for k, v in a.state.copy_arrays().items():
+        np.testing.assert_array_equal(v, b.state.copy_arrays()[k])
+    m = a.metrics()
+    assert m['contained'] and m['finite'] and m['max_overlap'] < 0.01 * 2 * a.cfg.radius
+
+
 def test_core_does_not_import_ros():
     """Importing and running the core loads neither rclpy nor rosbags."""
     code = ('import sys; from water_tank_sim.simulator import Simulator; '

@@ -257,4 +257,44 @@ def grid_csr(p, r, extra, plo, cs, dims):
     return start, nbr
 
 
-__all__ = ['GRID_RADIUS_RATIO', 'grid_dims', 'grid_pairs', 'grid_csr']
+@nb.njit(cache=True, error_model='numpy')
+def _order_by_key(key, ncell, order):
+    """Stable counting sort of indices by key: order[s] = the index in sorted slot s."""
+    count = np.zeros(ncell + 1, np.int64)
+    for i in range(key.shape[0]):
+        count[key[i] + 1] += 1
+    for k in range(ncell):
+        count[k + 1] += count[k]
+    for i in range(key.shape[0]):
+        k = key[i]
+        order[count[k]] = i
+        count[k] += 1
+
+
+def spatial_order(p, cell):
+    """Permutation of the points (n, 3) [m] into cell order: cells of edge ``cell`` [m] over
+    their bounding box, z slowest, x fastest; stable (points of a cell keep their order).
+
+    Gathering arrays by it puts neighbours next to each other in memory, and a bottom-up
+    sweep then walks memory forwards. Cells are capped at 8 per point (a sparse cloud gets
+    coarser cells: the order stays spatial, only less fine).
+    """
+    n = p.shape[0]
+    order = np.empty(n, np.int64)
+    if n == 0:
+        return order
+    lo = p.min(axis=0)
+    ext = np.maximum(p.max(axis=0) - lo, 0.0)
+    cs = max(float(cell), 1e-300)
+    dims = np.floor(ext / cs).astype(np.int64) + 1
+    while float(np.prod(dims.astype(np.float64))) > GRID_CELLS_PER_PARTICLE * n + 4096:
+        cs *= 2.0
+        dims = np.floor(ext / cs).astype(np.int64) + 1
+    nx, ny, nz = (int(d) for d in dims)
+    key = np.empty(n, np.int64)
+    _cell_index(p, lo, 1.0 / cs, nx, ny, nz, key)
+    _order_by_key(key, nx * ny * nz, order)
+    return order
+
+
+__all__ = ['GRID_RADIUS_RATIO', 'grid_dims', 'grid_pairs', 'grid_csr', 'spatial_order']

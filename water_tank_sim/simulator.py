@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from . import balls, integrate, octree, walls
+from . import balls, cellgrid, integrate, octree, walls
 from .config import Config, make_config
 from .errors import ConfigError, InputError
 from .fluids import FLUID_MODELS
@@ -27,6 +27,12 @@ PARALLEL_MIN = 20000
 # margin are kept and reused until a particle has moved margin / 2.
 VERLET_MARGIN = 0.5
 PROJECTION_MAX_SWEEPS = 64
+# From this many balls the substeps work on copies of the particles gathered in cell order
+# (re-ordered at every neighbour rebuild, scattered back to the state's rows after each tick):
+# the sweeps then walk memory forwards instead of jumping between spawn-order rows, which is
+# what made a step cost 6x more per particle at 1M than at 10k. Smaller scenes fit in cache and
+# keep working on the state itself.
+REORDER_MIN = 50_000
 
 
 @dataclass
@@ -126,6 +132,8 @@ class Simulator:
         self.time = 0.0
         self.emitted = 0
         self._candidates = None
+        self._order = None  # working slot -> state row while the solver works in cell order
+        self._w = self.state
         self.neighbour_builds = 0
         self.stage_time.clear()
         if self.fluid is not None:
@@ -207,9 +215,11 @@ class Simulator:
         nsub = self.substeps_for_tick()
         self.last_substeps = nsub
         h = cfg.dt / nsub
+        self._work_begin()
         for _ in range(nsub):
             for p in self.substep_passes:
                 p(h)
+        self._work_end()
         self.tick += 1
         self.time = self.tick / cfg.rate_hz
 
@@ -217,6 +227,50 @@ class Simulator:
         """Step for ``duration`` simulated seconds (rounded to whole ticks)."""
         for _ in range(int(round(duration * self.cfg.rate_hz))):
             self.step()
+
+    # ----------------------------------------------------------------- working order
+    def _work_begin(self) -> None:
+        """Point the ball passes at the particles: the state itself, or (REORDER_MIN balls and
+        more) copies of its rows in the solver's cell order (``self._order``)."""
+        st = self.state
+        n = st.n
+        if self.fluid is not None or 'contacts' not in self.components or n < REORDER_MIN:
+            if self._order is not None:
+                self._order = None
+                self._candidates = None
+            self._w = st
+            return
+        if self._order is None or len(self._order) != n:
+            # First tick in working order, or particles were added (appended rows keep
+            # their slots at the end until the rebuild this forces re-orders them).
+            old = np.zeros(0, np.int64) if self._order is None else self._order
+            self._order = np.concatenate([old, np.arange(len(old), n, dtype=np.int64)])
+            self._candidates = None
+        w = self._w
+        if w is st or w.capacity < n:
+            w = self._w = _Work(st.capacity)
+        w.n, w.min_radius = n, st.min_radius
+        o = self._order
+        np.take(st.pos[:n], o, axis=0, out=w.pos[:n])
+        np.take(st.vel[:n], o, axis=0, out=w.vel[:n])
+        np.take(st.radius[:n], o, out=w.radius[:n])
+        np.take(st.inv_mass[:n], o, out=w.inv_mass[:n])
+
+    def _work_end(self) -> None:
+        """Scatter the working copies' positions and velocities back to the state's rows."""
+        if self._w is self.state:
+            return
+        n, o, w = self.state.n, self._order, self._w
+        self.state.pos[o] = w.pos[:n]
+        self.state.vel[o] = w.vel[:n]
+
+    def _reorder(self, cell: float) -> None:
+        """Re-gather the working copies (and the per-particle wall scratch) in cell order."""
+        w, n, cs = self._w, self._w.n, self._contact_state
+        q = cellgrid.spatial_order(w.pos[:n], cell)
+        for a in (w.pos, w.vel, w.radius, w.inv_mass, cs.wall_target, cs.wall_lam, cs.near):
+            a[:n] = a[q]
+        self._order = self._order[q]
 
     def _timed(self, stage: str, t0: float) -> None:
         self.stage_time[stage] = self.stage_time.get(stage, 0.0) + _time.perf_counter() - t0
@@ -226,7 +280,7 @@ class Simulator:
 
     def _pass_drift(self, h: float) -> None:
         t0 = _time.perf_counter()
-        integrate.kick_drift(self.state.pos, self.state.vel, self.state.n, self._gz(), h)
+        integrate.kick_drift(self._w.pos, self._w.vel, self._w.n, self._gz(), h)
         self._timed('integrate', t0)
 
     def _pass_tank(self, h: float) -> None:
@@ -242,22 +296,22 @@ class Simulator:
 
     def _pass_walls(self, h: float) -> None:
         t0 = _time.perf_counter()
-        st, tk, cs = self.state, self.tank, self._contact_state
+        st, tk, cs = self._w, self.tank, self._contact_state
         walls.wall_contacts(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
                             tk.position, tk.velocity, tk.omega, self._gz(), self.cfg.restitution,
                             self.cfg.friction, self._v_rest(h), self._skin(), h,
-                            cs.wall_target, cs.wall_lam)
+                            cs.wall_target, cs.wall_lam, cs.near)
         self._timed('walls', t0)
 
     def _pass_wall_solve(self, h: float) -> None:
         t0 = _time.perf_counter()
-        st, tk, cs = self.state, self.tank, self._contact_state
+        st, tk, cs = self._w, self.tank, self._contact_state
         walls.solve_walls(st.pos, st.vel, st.n, tk.world_normals, tk.position, tk.velocity,
-                          tk.omega, self.cfg.friction, cs.wall_target, cs.wall_lam)
+                          tk.omega, self.cfg.friction, cs.wall_target, cs.wall_lam, cs.near)
         self._timed('walls', t0)
 
     def _pass_contacts(self, h: float) -> None:
-        st, tk, cs, cfg = self.state, self.tank, self._contact_state, self.cfg
+        st, tk, cs, cfg = self._w, self.tank, self._contact_state, self.cfg
         n = st.n
         skin = self._skin()
         t0 = _time.perf_counter()
@@ -268,6 +322,8 @@ class Simulator:
         if (cand is None or cand.n != n
                 or integrate.pair_drift_bound(st.pos, cand.pos_at_build, n) > cand.margin):
             margin = VERLET_MARGIN * st.min_radius
+            if st is not self.state:
+                self._reorder(2.0 * st.min_radius + skin + margin)
             pi, pj = octree.pairs(st.pos, st.radius, n, extra=skin + margin, sort=False)
             if len(pi) and 'gravity' in self.components:
                 # Solve order: bottom-up along gravity, in layers of half a radius (stable:
@@ -283,7 +339,7 @@ class Simulator:
                                 cfg.restitution, cfg.friction, self._v_rest(h), skin, h,
                                 cand.ci, cand.cj,
                                 cand.normal, cand.target, cand.lam)
-        touching = cs.touching[:walls.touching(cs.wall_target, n, cs.touching)]
+        touching = cs.touching[:walls.touching(cs.wall_target, cs.near, n, cs.touching)]
         balls.solve_contacts(cfg.iterations, m, st.vel, st.pos, st.inv_mass, cand.ci, cand.cj,
                              cfg.friction, cand.normal, cand.target, cand.lam, touching,
                              tk.world_normals, tk.position, tk.velocity, tk.omega,
@@ -299,7 +355,7 @@ class Simulator:
 
     def _pass_clamp(self, h: float) -> None:
         t0 = _time.perf_counter()
-        st, tk = self.state, self.tank
+        st, tk = self._w, self.tank
         walls.clamp_inside(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
                            tk.position, tk.velocity, tk.omega, 8)
         self._timed('walls', t0)
@@ -471,6 +527,19 @@ class _Candidates:
             self.lam = np.empty(p)
 
 
+class _Work:
+    """Working copies of the particle arrays in the solver's order (see REORDER_MIN)."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self.n = 0
+        self.min_radius = 0.0
+        self.pos = np.zeros((capacity, 3))
+        self.vel = np.zeros((capacity, 3))
+        self.radius = np.zeros(capacity)
+        self.inv_mass = np.zeros(capacity)
+
+
 class _ContactArrays:
     """Per-particle wall-contact scratch, allocated once at capacity."""
 
@@ -478,3 +547,4 @@ class _ContactArrays:
         self.wall_target = np.empty((capacity, walls_count))
         self.wall_lam = np.zeros((capacity, walls_count))
         self.touching = np.empty(capacity, np.int64)  # particles with a wall contact
+        self.near = np.zeros(capacity, np.uint8)  # within the skin of a wall (wall_contacts)

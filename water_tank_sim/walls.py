@@ -34,7 +34,7 @@ def wall_velocity(x0, x1, x2, tank_pos, tank_vel, omega):
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
 def wall_contacts(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, omega, gz, e, mu,
-                  v_rest, skin, h, target, lam):
+                  v_rest, skin, h, target, lam, near):
     """Impacts, projections and the wall constraints of one substep.
 
     Args:
@@ -47,10 +47,21 @@ def wall_contacts(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, ome
         skin [m]: gap below which a slow contact becomes speculative; h [s]: substep.
         target (cap, M) out: minimum relative normal velocity per wall, or NO_CONTACT.
         lam (cap, M) out: accumulated normal velocity change, zeroed here.
+        near (cap,) uint8 out: 1 if the particle is within the skin of some wall; the rows of
+            target and lam are only written (and only meaningful) for those.
     """
     m = normals.shape[0]
     for i in nb.prange(n):
         r = radius[i]
+        # Most particles are far from every wall: test first, write nothing for them.
+        far = True
+        for k in range(m):
+            s = (normals[k, 0] * pos[i, 0] + normals[k, 1] * pos[i, 1]
+                 + normals[k, 2] * pos[i, 2] - offsets[k] - r)
+            far = far and s >= skin
+        near[i] = 0 if far else 1
+        if far:
+            continue
         for k in range(m):
             lam[i, k] = 0.0
             nx = normals[k, 0]
@@ -144,10 +155,13 @@ def solve_wall_particle(i, pos, vel, normals, tank_pos, tank_vel, omega, mu, tar
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def solve_walls(pos, vel, n, normals, tank_pos, tank_vel, omega, mu, target, lam):
-    """One sweep of every particle's wall constraints (independent per particle: parallel)."""
+def solve_walls(pos, vel, n, normals, tank_pos, tank_vel, omega, mu, target, lam, near):
+    """One sweep of every particle's wall constraints (independent per particle: parallel);
+    particles not ``near`` a wall (see wall_contacts) have none."""
     for i in nb.prange(n):
-        solve_wall_particle(i, pos, vel, normals, tank_pos, tank_vel, omega, mu, target, lam)
+        if near[i]:
+            solve_wall_particle(i, pos, vel, normals, tank_pos, tank_vel, omega, mu, target,
+                                lam)
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
@@ -218,11 +232,13 @@ def wall_clearance(pos, radius, n, normals, offsets, out):
 
 
 @nb.njit(cache=True, error_model='numpy')
-def touching(target, n, out):
-    """Indices of the first n particles with any wall contact (target != NO_CONTACT) into
-    out[:k]; returns k. Ascending (deterministic)."""
+def touching(target, near, n, out):
+    """Indices of the first n particles with any wall contact (near, and some target !=
+    NO_CONTACT) into out[:k]; returns k. Ascending (deterministic)."""
     k = 0
     for i in range(n):
+        if near[i] == 0:
+            continue
         for w in range(target.shape[1]):
             if target[i, w] != NO_CONTACT:
                 out[k] = i
