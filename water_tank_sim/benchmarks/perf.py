@@ -115,21 +115,35 @@ BALL_STATES = ('landing', 'resting')
 
 
 def _ball_sim(n: int, state: str = 'landing') -> Simulator:
-    """A cube_drop lattice of ~n balls (r = 1 cm) in a tank 1.3 x 1.3 x 1.5 its size, 0.1 s
-    after it was dropped onto the floor from 4 % of its height ('landing': every pair
-    changing, Verlet lists rebuilt often) or placed on it ('resting': a standing pile)."""
+    """A cube_drop lattice of ~n balls (r = 1 cm) in a tank 1.3 x 1.3 x 1.5 its size.
+
+    'landing': dropped from 4 % of its height, 0.02 s after its bottom reached the floor
+    (every pair changing, impacts running up the block, Verlet lists rebuilt often).
+    'resting': a standing pile, 0.1 s after it was placed on the floor with its layers
+    touching and no jitter (the spawn lattice's 4 % gaps would add up to a fall of 4 radii for
+    the top of a 100-layer block, still running at 0.1 s: that was not a resting pile).
+    """
     side = max(2, round(n ** (1 / 3)))
     r = 0.01
     spacing = 2 * r * 1.02
     span = spacing * side
     height = span * 1.5
-    z_rest = -height / 2 + r + spacing * (side - 1) / 2  # bottom layer on the floor
-    z = z_rest + (0.04 * span if state == 'landing' else 0.0)
-    cfg = make_config({'scene': 'cube_drop', 'radius': r, 'block': (side, side, side),
-                       'tank_size': (span * 1.3, span * 1.3, height),
-                       'block_center': (0.0, 0.0, z), 'max_particles': side ** 3})
-    sim = Simulator(cfg)
-    sim.run(0.1)
+    floor = -height / 2
+    z_rest = floor + r + spacing * (side - 1) / 2  # bottom layer on the floor
+    drop = 0.04 * span if state == 'landing' else 0.0
+    values = {'scene': 'cube_drop', 'radius': r, 'block': (side, side, side),
+              'tank_size': (span * 1.3, span * 1.3, height),
+              'block_center': (0.0, 0.0, z_rest + drop), 'max_particles': side ** 3}
+    if state == 'resting':
+        values['spawn_jitter'] = 0.0
+    sim = Simulator(make_config(values))
+    if state == 'resting':
+        z = sim.state.pos[:sim.state.n, 2]
+        layer = np.rint((z - z.min()) / spacing)
+        z[:] = floor + r + layer * 2 * r * (1 + 1e-9)
+        sim.run(0.1)
+    else:
+        sim.run(math.sqrt(2 * drop / sim.cfg.gravity) + 0.02)
     return sim
 
 
