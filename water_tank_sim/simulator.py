@@ -348,9 +348,13 @@ class Simulator:
         t0 = _time.perf_counter()
         # Sweep until the worst overlap is below 1 % of the smallest radius: deep stacks need
         # more sweeps than the velocity solve's iterations (bounded, so a tick always ends).
-        balls.project_contacts(PROJECTION_MAX_SWEEPS, m, st.pos, st.radius, st.inv_mass,
-                               cand.ci, cand.cj, touching, tk.world_normals, tk.world_offsets,
-                               0.1 * skin, self._gz() != 0.0)
+        # Over every candidate, not only this substep's contacts: the sweeps lift a stack
+        # that an impact wave compressed, and a lifted ball can be pushed into a neighbour
+        # that was not a contact (a fast pair not yet touching; 0.84 r overlaps in a landing
+        # block before this).
+        balls.project_contacts(PROJECTION_MAX_SWEEPS, len(cand.pi), st.pos, st.radius,
+                               st.inv_mass, cand.pi, cand.pj, touching, tk.world_normals,
+                               tk.world_offsets, 0.1 * skin, self._gz() != 0.0)
         self._timed('projection', t0)
 
     def _pass_clamp(self, h: float) -> None:
