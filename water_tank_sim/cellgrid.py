@@ -64,17 +64,34 @@ def _counting_sort(key, ncell, p, r, cstart, sidx, skey, sp, sr):
         sr[s] = r[i]
 
 
-@nb.njit(cache=True, error_model='numpy', inline='always')
-def _run(a, b0, b1, sp, sr, extra, fill, sidx, out_i, out_j, o):
-    """Test sorted particle a against sorted slots [b0, b1); count (fill False) or write.
+COUNT, FILL, FILL_SPILL = 0, 1, 2  # _run modes
 
-    The count loop vectorises (a sum of comparisons); the fill loop cannot (a conditional
-    store: a branch-free store to a shared spare slot was 10x slower on 2 threads)."""
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o):
+    """Test sorted particle a against sorted slots [b0, b1); count or write its pairs.
+
+    COUNT vectorises (a sum of comparisons). FILL stores each hit (a conditional store: a
+    mispredicted branch for about one candidate in six). FILL_SPILL stores every candidate
+    and advances the slot only on a hit, so the last store may spill one slot past a's
+    pairs: the caller only uses it where that slot belongs to a later particle of the same
+    thread's chunk, which then overwrites it (18 % faster than FILL at 100k)."""
     xa = sp[a, 0]
     ya = sp[a, 1]
     za = sp[a, 2]
     ra = sr[a]
-    if fill:
+    if mode == FILL_SPILL:
+        ia = sidx[a]
+        for b in range(b0, b1):
+            dx = xa - sp[b, 0]
+            dy = ya - sp[b, 1]
+            dz = za - sp[b, 2]
+            rr = ra + sr[b] + extra
+            jb = sidx[b]
+            out_i[o] = min(ia, jb)
+            out_j[o] = max(ia, jb)
+            o += np.int64(dx * dx + dy * dy + dz * dz < rr * rr)
+    elif mode == FILL:
         ia = sidx[a]
         for b in range(b0, b1):
             dx = xa - sp[b, 0]
@@ -97,7 +114,7 @@ def _run(a, b0, b1, sp, sr, extra, fill, sidx, out_i, out_j, o):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, fill, out_i, out_j, o):
+def _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, mode, out_i, out_j, o):
     """The five half-shell runs of sorted particle a; returns o + the pairs found."""
     k = skey[a]
     cx = k % nx
@@ -105,7 +122,7 @@ def _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, fill, out_i, out_j,
     cz = k // (nx * ny)
     # Own cell (later particles) and the +x cell: one run.
     hi = cstart[k + 2] if cx + 1 < nx else cstart[k + 1]
-    o = _run(a, a + 1, hi, sp, sr, extra, fill, sidx, out_i, out_j, o)
+    o = _run(a, a + 1, hi, sp, sr, extra, mode, sidx, out_i, out_j, o)
     x0 = max(cx - 1, 0)
     x1 = min(cx + 1, nx - 1)
     for row in range(4):
@@ -120,7 +137,7 @@ def _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, fill, out_i, out_j,
         if ry < 0 or ry >= ny or rz >= nz:
             continue
         base = (rz * ny + ry) * nx
-        o = _run(a, cstart[base + x0], cstart[base + x1 + 1], sp, sr, extra, fill, sidx,
+        o = _run(a, cstart[base + x0], cstart[base + x1 + 1], sp, sr, extra, mode, sidx,
                  out_i, out_j, o)
     return o
 
@@ -130,15 +147,30 @@ def _count_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, cnt):
     """cnt[a] = pairs found from sorted particle a (its half shell)."""
     none = np.empty(0, np.int64)
     for a in nb.prange(sp.shape[0]):
-        cnt[a] = _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, False, none, none,
+        cnt[a] = _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, COUNT, none, none,
                         0)
 
 
+FILL_CHUNK = 1024  # sorted particles per fill task
+
+
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def _fill_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, offs, out_i, out_j):
-    """Write a's pairs (i < j, original indices) from slot offs[a] on."""
-    for a in nb.prange(sp.shape[0]):
-        _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, True, out_i, out_j, offs[a])
+def _fill_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, offs, cnt, out_i, out_j):
+    """Write a's pairs (i < j, original indices) from slot offs[a] on.
+
+    Chunks of FILL_CHUNK sorted particles run in parallel, each in order; a particle whose
+    spill slot is still inside its chunk's pairs stores branch-free (FILL_SPILL), the others
+    (the chunk's last with pairs) store only hits: no slot is written by two threads, and the
+    result is the same for any thread count."""
+    n = sp.shape[0]
+    for c in nb.prange((n + FILL_CHUNK - 1) // FILL_CHUNK):
+        a0 = c * FILL_CHUNK
+        a1 = min(n, a0 + FILL_CHUNK)
+        end = offs[a1 - 1] + cnt[a1 - 1]  # the first slot after this chunk's pairs
+        for a in range(a0, a1):
+            mode = FILL_SPILL if offs[a] + cnt[a] < end else FILL
+            _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, mode, out_i, out_j,
+                   offs[a])
 
 
 @nb.njit(cache=True)
@@ -238,7 +270,7 @@ def grid_pairs(p, r, extra, plo, cs, dims, sort=True):
     total = int(offs[-1] + cnt[-1])
     pi = np.empty(total, np.int64)
     pj = np.empty(total, np.int64)
-    _fill_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, offs, pi, pj)
+    _fill_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, offs, cnt, pi, pj)
     if not sort:
         return pi, pj
     si = np.empty(total, np.int64)
