@@ -8,8 +8,10 @@
 #    the substep; impacts are applied pair by pair, so none can add energy (restitution as a
 #    solver target would pump energy through stacks); every contact then enters the sweeps as
 #    non-penetration only: a resting overlap gets v_n >= 0; a slow pair within the skin gets the
-#    speculative v_n >= -gap/h; a fast pair that is not yet touching gets no constraint (it will
-#    overlap next substep and be an impact, so its bounce keeps its energy).
+#    speculative v_n >= -gap/h (if its gap could close within the substep at its approach speed
+#    plus a margin); a fast pair that is not yet touching gets no constraint (it will overlap
+#    next substep and be an impact, so its bounce keeps its energy). ``project_contacts`` runs
+#    over every candidate, so a pair that is no constraint still cannot stay overlapped.
 # 2. ``solve_contacts`` runs Gauss-Seidel sweeps over the pairs with accumulated, clamped impulses
 #    (lambda >= 0): equal and opposite impulses, so momentum is conserved to round-off in every
 #    pair; friction is limited by mu times the normal impulse of the sweep.
@@ -41,9 +43,17 @@ def _pair_normal(pos, i, j):
     return 0.8017837257372732, 0.5345224838248488, 0.2672612419124244, d
 
 
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _dist2(pos, i, j):
+    dx = pos[j, 0] - pos[i, 0]
+    dy = pos[j, 1] - pos[i, 1]
+    dz = pos[j, 2] - pos[i, 2]
+    return dx * dx + dy * dy + dz * dz
+
+
 @nb.njit(cache=True, error_model='numpy')
 def pair_contacts(pos, vel, radius, inv_mass, pi, pj, e, mu, v_rest, skin, h, ci, cj, normal,
-                  target, lam):
+                  target, lam, v_spec):
     """Classify candidate pairs after the drift, apply impact shifts, compact the contacts.
 
     Candidates may come from a neighbour list built earlier with a larger search radius
@@ -53,6 +63,9 @@ def pair_contacts(pos, vel, radius, inv_mass, pi, pj, e, mu, v_rest, skin, h, ci
         pos, vel (cap, 3), radius, inv_mass (cap,): state (pos updated by impact shifts).
         pi, pj (P,) int64: candidate pairs, i < j, in a deterministic order.
         e: restitution; mu: friction; v_rest [m/s]: resting threshold; skin [m]; h [s].
+        v_spec [m/s]: a slow pair within the skin is a speculative contact only if it could
+            close its gap within the substep at its approach speed plus v_spec (a resting
+            pile's side neighbours, 4 % apart, are not: ~80 % of its contacts, never active).
         ci, cj (P,) out: the contacts' particle indices, in candidate order.
         normal (P, 3) out: unit normal i -> j; target (P,) out: minimum relative normal
         velocity (v_j - v_i) . n; lam (P,) out: zeroed accumulated impulses.
@@ -64,6 +77,9 @@ def pair_contacts(pos, vel, radius, inv_mass, pi, pj, e, mu, v_rest, skin, h, ci
     for p in range(pi.shape[0]):
         i = pi[p]
         j = pj[p]
+        rs = radius[i] + radius[j] + skin
+        if _dist2(pos, i, j) >= rs * rs:
+            continue  # beyond the skin: no root, no divide
         nx, ny, nz, d = _pair_normal(pos, i, j)
         gap = d - radius[i] - radius[j]
         if gap >= skin:
@@ -107,6 +123,8 @@ def pair_contacts(pos, vel, radius, inv_mass, pi, pj, e, mu, v_rest, skin, h, ci
         elif gap < 0.0:
             t = 0.0
         elif vn >= -v_rest:
+            if gap > (v_spec - vn) * h:
+                continue  # cannot close within the substep unless the sweeps add > v_spec
             t = -gap / h
         else:
             continue  # fast and not yet touching: next substep's impact keeps its energy
@@ -219,8 +237,11 @@ def project_contacts(iterations, m, pos, radius, inv_mass, ci, cj, wall_particle
         for p in range(m):
             i = ci[p]
             j = cj[p]
+            rr = radius[i] + radius[j]
+            if _dist2(pos, i, j) >= rr * rr:
+                continue  # apart (most candidates): no root, no divide
             nx, ny, nz, d = _pair_normal(pos, i, j)
-            overlap = radius[i] + radius[j] - d
+            overlap = rr - d
             if overlap <= 0.0:
                 continue
             if overlap > worst:

@@ -27,6 +27,10 @@ PARALLEL_MIN = 20000
 # margin are kept and reused until a particle has moved margin / 2.
 VERLET_MARGIN = 0.5
 PROJECTION_MAX_SWEEPS = 64
+# A slow pair within the skin is a speculative contact if it could close its gap within the
+# substep at its approach speed plus this many resting thresholds (2 g h each); the rest of the
+# skin's pairs stay candidates (projected, re-classified every substep) but not constraints.
+SPECULATIVE_SPEED = 2.0
 # From this many balls the substeps work on copies of the particles gathered in cell order
 # (re-ordered at every neighbour rebuild, scattered back to the state's rows after each tick):
 # the sweeps then walk memory forwards instead of jumping between spawn-order rows, which is
@@ -338,7 +342,8 @@ class Simulator:
         m = balls.pair_contacts(st.pos, st.vel, st.radius, st.inv_mass, cand.pi, cand.pj,
                                 cfg.restitution, cfg.friction, self._v_rest(h), skin, h,
                                 cand.ci, cand.cj,
-                                cand.normal, cand.target, cand.lam)
+                                cand.normal, cand.target, cand.lam,
+                                SPECULATIVE_SPEED * self._v_rest(h))
         touching = cs.touching[:walls.touching(cs.wall_target, cs.near, n, cs.touching)]
         balls.solve_contacts(cfg.iterations, m, st.vel, st.pos, st.inv_mass, cand.ci, cand.cj,
                              cfg.friction, cand.normal, cand.target, cand.lam, touching,
