@@ -82,7 +82,7 @@ SPECS: tuple[ParamSpec, ...] = (
           lo=0.01, hi=100.0, length=3),
     _spec('max_particles', 200000, 'particle capacity (spawns beyond it are dropped and counted)',
           lo=1, hi=5_000_000),
-    _spec('iterations', 2, 'contact solver iterations per substep (+1 shock-propagation '
+    _spec('iterations', 1, 'contact solver iterations per substep (+1 shock-propagation '
           'sweep; more buys nothing measurable, see bench accuracy)', lo=1, hi=200, live=True),
     _spec('block', (10.0, 10.0, 10.0), 'particles per side of the spawn block (nx, ny, nz)',
           lo=0.0, hi=200.0, length=3),
