@@ -42,9 +42,10 @@ def _cell_index(p, lo, inv_cs, nx, ny, nz, key):
 
 
 @nb.njit(cache=True, error_model='numpy')
-def _counting_sort(key, ncell, p, r, cstart, sidx, skey, sp, sr):
+def _counting_sort(key, ncell, cstart, sidx):
     """Stable counting sort by cell: cstart (ncell + 2,) first sorted index per cell (with a
-    sentinel cell past the end), sidx the original index of each sorted slot."""
+    sentinel cell past the end), sidx the original index of each sorted slot. Only the index
+    is scattered here (serial); _gather_sorted copies the rest in parallel."""
     cstart[:] = 0
     n = key.shape[0]
     for i in range(n):
@@ -57,7 +58,14 @@ def _counting_sort(key, ncell, p, r, cstart, sidx, skey, sp, sr):
         s = fill[k]
         fill[k] = s + 1
         sidx[s] = i
-        skey[s] = k
+
+
+@nb.njit(cache=True, parallel=True, error_model='numpy')
+def _gather_sorted(key, p, r, sidx, skey, sp, sr):
+    """Contiguous copies of the keys, positions and radii in sorted order."""
+    for s in nb.prange(sidx.shape[0]):
+        i = sidx[s]
+        skey[s] = key[i]
         sp[s, 0] = p[i, 0]
         sp[s, 1] = p[i, 1]
         sp[s, 2] = p[i, 2]
@@ -262,7 +270,8 @@ def grid_pairs(p, r, extra, plo, cs, dims, sort=True):
     sp = np.empty((n, 3), np.float64)
     sr = np.empty(n, np.float64)
     skey = np.empty(n, np.int64)
-    _counting_sort(key, ncell, p, r, cstart, sidx, skey, sp, sr)
+    _counting_sort(key, ncell, cstart, sidx)
+    _gather_sorted(key, p, r, sidx, skey, sp, sr)
     cnt = np.empty(n, np.int64)
     _count_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, cnt)
     offs = np.zeros(n, np.int64)  # exclusive prefix sum: the first slot of a's pairs

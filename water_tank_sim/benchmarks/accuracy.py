@@ -176,7 +176,7 @@ def full_plan() -> Plan:
     csubs, cref = _clavet_substeps((1, 2, 4, 8, 16, 32))
     coff = tuple(s for s in (1, 2, 4, 8, 16) if s >= csubs[0])  # below the floor: the same run
     return Plan({
-        'balls': _sweep('balls', (1, 2, 4, 8, 16, 32), (2, 4, 8, 16), (64, 32),
+        'balls': _sweep('balls', (1, 2, 4, 8, 16, 32), (1, 2, 4, 8), (64, 32),
                         (1, 2, 4, 8, 16), 8),
         'pbf': _sweep('pbf', (1, 2, 4, 8, 16), (1, 2, 4, 8), (32, 16), (1, 2, 4, 8, 16), 4),
         'clavet': _sweep('clavet', csubs, (None,), (cref, None), coff),
@@ -187,7 +187,7 @@ def quick_plan() -> Plan:
     """A subset with shorter runs (under two minutes)."""
     csubs, _ = _clavet_substeps((1,), (1.5,))
     return Plan({
-        'balls': _sweep('balls', (1, 4, 16), (2, 8), (64, 32), seed_row=False),
+        'balls': _sweep('balls', (1, 4, 16), (1, 8), (64, 32), seed_row=False),
         'pbf': _sweep('pbf', (1, 4, 16), (1, 4), (16, 8), seed_row=False),
         'clavet': _sweep('clavet', csubs[:1], (None,), (csubs[-1], None), seed_row=False),
     }, balls_duration=1.0, dam_duration=0.4, settle_duration=0.5, rest_duration=0.5,
