@@ -37,6 +37,9 @@ SPECULATIVE_SPEED = 2.0
 # what made a step cost 6x more per particle at 1M than at 10k. Smaller scenes fit in cache and
 # keep working on the state itself.
 REORDER_MIN = 50_000
+# Re-order at one neighbour rebuild in this many: a landing block rebuilds every substep, and
+# the order decays far slower than that (a re-order of 1M costs ~150 ms, a third of a rebuild).
+REORDER_EVERY = 4
 
 
 @dataclass
@@ -326,7 +329,8 @@ class Simulator:
         if (cand is None or cand.n != n
                 or integrate.pair_drift_bound(st.pos, cand.pos_at_build, n) > cand.margin):
             margin = VERLET_MARGIN * st.min_radius
-            if st is not self.state:
+            if st is not self.state and (cand is None
+                                         or self.neighbour_builds % REORDER_EVERY == 0):
                 self._reorder(2.0 * st.min_radius + skin + margin)
             pi, pj = octree.pairs(st.pos, st.radius, n, extra=skin + margin, sort=False)
             if len(pi) and 'gravity' in self.components:
