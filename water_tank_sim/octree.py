@@ -428,9 +428,10 @@ def _prepare(pos, radius, n, extra, lo, hi):
     """Validate and coerce the inputs once, so the kernels only ever see one type signature.
 
     Returns:
-        (p, r, n, extra, lo, scale, rmin): (n, 3) and (n,) contiguous float64 copies/views of
-        the live particles, n as int, extra as float, lo (3,) float64, the quantisation scale
-        [units/m] and the smallest radius [m].
+        (p, r, n, extra, lo, scale, rmin, top, rmax): (n, 3) and (n,) contiguous float64
+        copies/views of the live particles, n as int, extra as float, lo (3,) float64, the
+        quantisation scale [units/m], the smallest radius [m], the upper corner of the box
+        and the points (3,) [m] and the largest radius [m] (from the same scan).
     """
     try:
         n = operator.index(n)
@@ -467,7 +468,7 @@ def _prepare(pos, radius, n, extra, lo, hi):
         raise ValueError(msg)
     p = np.ascontiguousarray(pos[:n])
     r = np.ascontiguousarray(radius[:n])
-    bad_p, bad_r, plo, phi, rmin, _ = _scan(p, r)
+    bad_p, bad_r, plo, phi, rmin, rmax = _scan(p, r)
     if bad_p >= 0:
         msg = f'pos must be finite; particle {bad_p} is {p[bad_p].tolist()}'
         raise ValueError(msg)
@@ -487,7 +488,8 @@ def _prepare(pos, radius, n, extra, lo, hi):
     if (hi < lo).any():
         msg = f'hi must be >= lo on every axis, got lo={lo.tolist()} hi={hi.tolist()}'
         raise ValueError(msg)
-    return p, r, n, extra, lo, _scale(float((hi - lo).max()), 2.0 * rmin + extra), rmin
+    scale = _scale(float((hi - lo).max()), 2.0 * rmin + extra)
+    return p, r, n, extra, lo, scale, rmin, np.maximum(hi, phi), rmax
 
 
 def _scale(extent, dref):
@@ -573,26 +575,25 @@ def _build(p, r, n, extra, lo, scale, rmin):
             dtab, doff, extra, scale)
 
 
-def _grid_plan(p, r, n, extra, lo, hi, rmin):
+def _grid_plan(n, extra, lo, top, rmin, rmax):
     """The uniform grid's (cs, dims) when the radii are near-uniform and the box is not too
     sparse for a dense cell table; else None (the multi-level octree)."""
     if n < 2 or not GRID:
         return None
     dmin = 2.0 * rmin + extra
-    dmax = 2.0 * float(r.max()) + extra
+    dmax = 2.0 * rmax + extra
     if not dmax <= cellgrid.GRID_RADIUS_RATIO * dmin:
         return None
-    top = p.max(axis=0) if hi is None else np.maximum(np.asarray(hi, np.float64), lo)
     plan = cellgrid.grid_dims(lo, top, dmax, n)
     return None if plan is None else (lo, *plan)
 
 
 def _csr(pos, radius, n, extra, lo, hi, upper):
     """Shared driver of neighbor_csr (upper=False) and pairs (upper=True)."""
-    p, r, n, extra, lo, scale, rmin = _prepare(pos, radius, n, extra, lo, hi)
+    p, r, n, extra, lo, scale, rmin, top, rmax = _prepare(pos, radius, n, extra, lo, hi)
     if n < 2:
         return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
-    plan = _grid_plan(p, r, n, extra, lo, hi, rmin)
+    plan = _grid_plan(n, extra, lo, top, rmin, rmax)
     if plan is not None:
         if upper:
             pi, pj = cellgrid.grid_pairs(p, r, extra, *plan, sort=True)
@@ -650,8 +651,8 @@ def pairs(pos, radius, n, extra=0.0, lo=None, hi=None, sort=True):
     Returns:
         (pi, pj): (m,) int64 arrays with pi < pj, lexicographically sorted (when ``sort``).
     """
-    p, r, m, ex, box_lo, _, rmin = _prepare(pos, radius, n, extra, lo, hi)
-    plan = _grid_plan(p, r, m, ex, box_lo, hi, rmin)
+    p, r, m, ex, box_lo, _, rmin, top, rmax = _prepare(pos, radius, n, extra, lo, hi)
+    plan = _grid_plan(m, ex, box_lo, top, rmin, rmax)
     if plan is not None:
         return cellgrid.grid_pairs(p, r, ex, *plan, sort=sort)
     start, nbr = _csr(pos, radius, n, extra, lo, hi, True)
