@@ -149,6 +149,45 @@ def test_same_seed_same_arrays():
     assert not np.array_equal(a['pos'], c['pos'])
 
 
+def test_landing_block_leaves_no_deep_overlap():
+    """A 22-layer lattice dropped onto the floor: while the impacts run up the block, no pair
+    overlaps by more than 5 % of a radius at the end of any tick (0.83 r when the projection
+    only saw this substep's contacts: a ball lifted from below into a pair that was not one)."""
+    from water_tank_sim.benchmarks.perf import _ball_sim
+
+    sim = _ball_sim(10000, 'landing')
+    r = sim.cfg.radius
+    worst = 0.0
+    for _ in range(6):
+        sim.step()
+        worst = max(worst, sim.metrics()['max_overlap'])
+    assert worst < 0.05 * r
+    assert sim.metrics()['contained']
+
+
+def test_speculative_contacts_only_where_the_gap_can_close():
+    """A resting side neighbour 4 % of a diameter away is no constraint (its gap cannot close
+    within a substep); at 0.5 % it is a speculative one; approaching fast it is none either
+    (next substep's impact)."""
+    from water_tank_sim import balls
+
+    r, h, v_rest = 0.01, 1.0 / 480, 2 * 9.81 / 480
+    rad = np.full(2, r)
+    inv_mass = np.ones(2)
+
+    def contacts(gap, v_approach):
+        pos = np.array([[0.0, 0.0, 0.0], [(2.0 + gap) * r, 0.0, 0.0]])
+        vel = np.array([[v_approach, 0.0, 0.0], [0.0, 0.0, 0.0]])
+        out = [np.empty(1, np.int64), np.empty(1, np.int64), np.empty((1, 3)), np.empty(1),
+               np.empty(1)]
+        return balls.pair_contacts(pos, vel, rad, inv_mass, np.array([0]), np.array([1]),
+                                   0.5, 0.3, v_rest, 0.1 * r, h, *out, 2 * v_rest)
+
+    assert contacts(0.04, 0.0) == 0
+    assert contacts(0.005, 0.0) == 1
+    assert contacts(0.04, 0.5) == 0
+
+
 def _cell_order_run(monkeypatch, reorder: bool, seed: int = 3) -> Simulator:
     from water_tank_sim import simulator as simmod
     monkeypatch.setattr(simmod, 'REORDER_MIN', 1 if reorder else 10**9)
