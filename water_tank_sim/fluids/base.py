@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 import numba as nb
 import numpy as np
 
-from .. import octree, walls
+from .. import cellgrid, octree, walls
 from ..integrate import max_displacement  # noqa: F401  (also used as base.max_displacement)
 from ..integrate import pair_drift_bound
 from . import measures
@@ -40,6 +40,61 @@ if TYPE_CHECKING:
 # W(0)); a skin would only make every pass slower, unless the rows are reused over several
 # substeps (neighbours_reused, as clavet does).
 NEIGHBOUR_SKIN = 0.0
+# The models' neighbour rows (neighbor_rows, FluidModel.cut_rows) hold int32 indices: half the
+# memory traffic of the octree's int64 rows in every pass that reads them.
+ROW_DTYPE = np.int32
+NO_KEEP = np.zeros(1, ROW_DTYPE)  # a pass's recording outputs when it does not record
+NO_STOP = np.zeros(1, np.int64)
+
+
+@nb.njit(cache=True)
+def rows_from_pairs(pi, pj, n, start, tmp, nbr):
+    """Full symmetric CSR rows, each ascending, from unique pairs in any order.
+
+    Two stable scatters instead of a sort per row: the pairs into unsorted rows (tmp), then
+    the transpose of those rows (column c visited in ascending order appends c to each of its
+    rows), which leaves every row ascending because the relation is symmetric. Same output as
+    octree.neighbor_csr (cellgrid's scatter then an insertion sort of every row).
+    """
+    start[:] = 0
+    for p in range(pi.shape[0]):
+        start[pi[p] + 1] += 1
+        start[pj[p] + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    fill = start[:n].copy()
+    for p in range(pi.shape[0]):
+        i = pi[p]
+        j = pj[p]
+        tmp[fill[i]] = j
+        fill[i] += 1
+        tmp[fill[j]] = i
+        fill[j] += 1
+    fill[:] = start[:n]
+    for c in range(n):
+        for q in range(start[c], start[c + 1]):
+            r = tmp[q]
+            nbr[fill[r]] = c
+            fill[r] += 1
+
+
+def neighbor_rows(pos, n, reach):
+    """octree.neighbor_csr(pos, 0.0, n, extra=reach) (the same rows, entry for entry), faster:
+    cellgrid's parallel pair search, then rows_from_pairs instead of a sort of every row.
+    Falls back to the octree when the cell grid does not apply (a sparse cloud)."""
+    p = np.ascontiguousarray(pos[:n], dtype=np.float64)
+    if n < 2 or not (np.isfinite(p).all() and reach > 0.0):
+        return octree.neighbor_csr(pos, 0.0, n, extra=reach)
+    lo = p.min(axis=0)
+    plan = cellgrid.grid_dims(lo, p.max(axis=0), reach, n)
+    if plan is None:
+        return octree.neighbor_csr(pos, 0.0, n, extra=reach)
+    pi, pj = cellgrid.grid_pairs(p, np.zeros(n), float(reach), lo, *plan, sort=False)
+    start = np.empty(n + 1, np.int64)
+    tmp = np.empty(2 * pi.shape[0], ROW_DTYPE)
+    nbr = np.empty(2 * pi.shape[0], ROW_DTYPE)
+    rows_from_pairs(pi, pj, n, start, tmp, nbr)
+    return start, nbr
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
@@ -73,7 +128,8 @@ def sph_density(x, n, mass, start, nbr, normals, offsets, h, rho0, c_f, total_f,
             dx = xi - x[j, 0]
             dy = yi - x[j, 1]
             dz = zi - x[j, 2]
-            acc += mass[j] * poly6(dx * dx + dy * dy + dz * dz, h2, c6)
+            t = max(h2 - (dx * dx + dy * dy + dz * dz), 0.0)  # poly6, no branch
+            acc += mass[j] * (c6 * t * t * t)
         out = 1.0
         for k in range(m):
             s = normals[k, 0] * xi + normals[k, 1] * yi + normals[k, 2] * zi - offsets[k]
@@ -252,6 +308,12 @@ class FluidModel:
         self._nbr_n = -1                     # their particle count (-1: none)
         self._nbr_skin = 0.0
         self.neighbour_builds = 0
+        self._cut_pos = np.zeros((cap, 3))  # positions level 2 of cut_rows was cut on
+        self._cut_n = -1
+        self._cut_of = None                 # the level-1 rows it was cut from
+        self.row_cuts = 0                   # level-2 cuts (cut_rows), for diagnostics
+        self._cut_keep = np.zeros(1, ROW_DTYPE)
+        self._cut_stop = np.zeros(1, np.int64)
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self) -> None:
@@ -259,6 +321,9 @@ class FluidModel:
         self._known = 0
         self._nbr = None
         self._nbr_n = -1
+        self._cut_n = -1
+        self._cut_of = None
+        self.row_cuts = 0
         self.neighbour_builds = 0
         self.last_error = (0.0, 0.0)
         self.rho[:] = 0.0
@@ -308,12 +373,13 @@ class FluidModel:
         """CSR neighbour rows of the current positions within (1 + skin) h (octree)."""
         t0 = _time.perf_counter()
         st = self.sim.state
-        self._nbr = octree.neighbor_csr(st.pos, 0.0, st.n, extra=self.h * (1.0 + skin))
+        self._nbr = neighbor_rows(st.pos, st.n, self.h * (1.0 + skin))
         self._nbr_n = -1  # not rows that neighbours_reused() may keep
         self._timed('neighbours', t0)
         return self._nbr
 
-    def neighbours_reused(self, skin: float) -> tuple[np.ndarray, np.ndarray]:
+    def neighbours_reused(self, skin: float, margin: float = 0.0
+                          ) -> tuple[np.ndarray, np.ndarray]:
         """CSR rows within (1 + skin) h of the positions they were built on (a Verlet list).
 
         Rows built on positions x0 hold every pair closer than (1 + skin) h there; while no
@@ -323,21 +389,59 @@ class FluidModel:
         r >= h). Rebuilt when the count changed or particles moved further (a reset, a spawn or
         a teleport trips the same test). The decision depends on the state only, so runs stay deterministic; the extra
         rows do change how each row's sum is grouped (fastmath), so results differ in the last
-        bits from a search every substep.
+        bits from a search every substep. With ``margin`` the rows must hold every pair closer
+        than (1 + margin) h (rebuilt once pairs may have moved by (skin - margin) h).
         """
         st = self.sim.state
         n = st.n
         if (self._nbr is not None and n == self._nbr_n and skin == self._nbr_skin
-                and pair_drift_bound(st.pos, self._nbr_pos, n) <= skin * self.h):
+                and pair_drift_bound(st.pos, self._nbr_pos, n) <= (skin - margin) * self.h):
             return self._nbr
         t0 = _time.perf_counter()
-        self._nbr = octree.neighbor_csr(st.pos, 0.0, n, extra=self.h * (1.0 + skin))
+        self._nbr = neighbor_rows(st.pos, n, self.h * (1.0 + skin))
         self._nbr_pos[:n] = st.pos[:n]
         self._nbr_n = n
         self._nbr_skin = skin
         self.neighbour_builds += 1
         self._timed('neighbours', t0)
         return self._nbr
+
+    def cut_rows(self, skin: float, cut: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray, np.ndarray]:
+        """Rows for a pair pass at the current positions, from a two-level Verlet list.
+
+        Level 1 is neighbours_reused(skin): rows of reach (1 + skin) h from a search. Level 2
+        are the level-1 entries within (1 + cut) h of the positions x_c they were cut on, each
+        row in level-1 (ascending) order: nbr[start[i]:stop[i]] (int32, in level 1's slots).
+        While no pair can have moved by more than cut h since x_c (pair_drift_bound) level 2
+        holds every pair within h, which is all the kernels use; level 1 then is not read at
+        all. Otherwise the pass gets level 1 (made to hold every pair within (1 + cut) h now)
+        and must cut level 2 while it reads it: writing each row's entries closer than
+        (1 + cut) h, in order, to keep[start[i]:kstop[i]] (the two buffers returned; recording
+        True). Every decision depends on the state only: deterministic.
+
+        Returns:
+            (start, stop, nbr, recording, keep, kstop).
+        """
+        st = self.sim.state
+        n = st.n
+        t0 = _time.perf_counter()
+        if (self._cut_n == n and self._cut_of is self._nbr
+                and pair_drift_bound(st.pos, self._cut_pos, n) <= cut * self.h):
+            self._timed('neighbours', t0)
+            return self._nbr[0], self._cut_stop, self._cut_keep, False, NO_KEEP, NO_STOP
+        self._timed('neighbours', t0)
+        start, vnbr = self.neighbours_reused(skin, cut)
+        t0 = _time.perf_counter()
+        if self._cut_keep.shape[0] < vnbr.shape[0] or self._cut_stop.shape[0] != n:
+            self._cut_keep = np.empty(vnbr.shape[0], ROW_DTYPE)
+            self._cut_stop = np.empty(n, np.int64)
+        self._cut_pos[:n] = st.pos[:n]
+        self.row_cuts += 1
+        self._cut_n = n
+        self._cut_of = self._nbr
+        self._timed('neighbours', t0)
+        return start, start[1:], vnbr, True, self._cut_keep, self._cut_stop
 
     def project(self) -> None:
         """Positions into every wall (radius margin); velocities are left to the model."""
