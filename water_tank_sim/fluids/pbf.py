@@ -69,13 +69,14 @@ from .. import octree
 from . import base
 from .base import FluidModel
 from .kernels import (POLY6_NORM, SPIKY_GRAD_NORM, halfspace_even, halfspace_f,
-                      lattice_offsets, poly6, poly6_np, spiky_grad_over_r)
+                      lattice_offsets, poly6, poly6_np)
 
 EPS_REL = 0.01      # constraint force mixing, relative to the rest-lattice denominator
 REFERENCE_DT = 1.0 / 240.0  # [s] the substep cfg.viscosity and cfg.pbf_scorr are given for
 REST_TOL = 1e-4     # relax(): new water is moved until no particle is compressed by more
 REST_MAX_ITER = 200  # ... or for this many passes
 RELAX_SKIN = 0.25   # relax(): neighbour rows reach (1 + skin) h, rebuilt after skin h / 2
+R_FLOOR = 1e-9      # pair loops floor r at R_FLOOR h (a zero vector at r = 0, no division by 0)
 SCORR_DQ = 0.2      # Delta q / h of the artificial pressure (Macklin: 0.1 .. 0.3); n = 4
 
 
@@ -127,6 +128,8 @@ def pbf_lambda(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, inv_
     c6 = POLY6_NORM / h ** 9
     cg = SPIKY_GRAD_NORM / h ** 6
     w0 = poly6(0.0, h2, c6)
+    cgr = cg / rho0  # spiky's factor over rho0: one multiplication per pair, no division
+    r2_floor = (R_FLOOR * h) ** 2
     m = normals.shape[0]
     for i in nb.prange(n):
         xi = x[i, 0]
@@ -137,17 +140,20 @@ def pbf_lambda(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, inv_
         gy = 0.0
         gz = 0.0
         others = 0.0
+        # no branch: both kernels are clamped to 0 at and beyond h, r is floored at R_FLOOR h
+        # (spiky's gradient is a zero vector at r = 0)
         for p in range(start[i], start[i + 1]):
             j = nbr[p]
             dx = xi - x[j, 0]
             dy = yi - x[j, 1]
             dz = zi - x[j, 2]
             r2 = dx * dx + dy * dy + dz * dz
-            if r2 >= h2:
-                continue
-            acc += mass[j] * poly6(r2, h2, c6)
+            t = max(h2 - r2, 0.0)
+            acc += mass[j] * (c6 * t * t * t)  # poly6
             # grad_{x_j} C_i = -(m_j / rho0) grad W_ij, Eq. (8), k = j
-            f = mass[j] / rho0 * spiky_grad_over_r(math.sqrt(r2), h, cg)
+            inv_r = 1.0 / math.sqrt(max(r2, r2_floor))
+            e = max(h - r2 * inv_r, 0.0)
+            f = mass[j] * cgr * e * e * inv_r
             gx += f * dx
             gy += f * dy
             gz += f * dz
@@ -187,11 +193,15 @@ def pbf_delta(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, inv_k
     h2 = h * h
     c6 = POLY6_NORM / h ** 9
     cg = SPIKY_GRAD_NORM / h ** 6
+    cq = c6 / scorr_w  # poly6 / W(Delta q) without a division per pair
+    cgr = cg / rho0
+    r2_floor = (R_FLOOR * h) ** 2
     for i in nb.prange(n):
         xi = x[i, 0]
         yi = x[i, 1]
         zi = x[i, 2]
         li = lam[i]
+        wli = inv_mass[i] * li
         ax = 0.0
         ay = 0.0
         az = 0.0
@@ -201,13 +211,16 @@ def pbf_delta(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, inv_k
             dy = yi - x[j, 1]
             dz = zi - x[j, 2]
             r2 = dx * dx + dy * dy + dz * dz
-            if r2 >= h2:
-                continue
-            coef = inv_mass[i] * mass[j] * li + lam[j]
-            if scorr > 0.0:
-                q = poly6(r2, h2, c6) / scorr_w
+            # no branch: spiky's gradient clamped to 0 at and beyond h, r floored at R_FLOOR h
+            # (a zero vector at r = 0)
+            coef = wli * mass[j] + lam[j]
+            if scorr > 0.0:  # the same for every pair: predicted
+                t = max(h2 - r2, 0.0)
+                q = cq * t * t * t
                 coef -= scorr * q * q * q * q  # Eq. (13), n = 4
-            f = coef / rho0 * spiky_grad_over_r(math.sqrt(r2), h, cg)
+            inv_r = 1.0 / math.sqrt(max(r2, r2_floor))
+            e = max(h - r2 * inv_r, 0.0)
+            f = coef * cgr * e * e * inv_r
             ax += f * dx
             ay += f * dy
             az += f * dz
@@ -232,20 +245,28 @@ def xsph(x, v, n, mass, rho, start, nbr, normals, offsets, tank_pos, tank_vel, o
     """
     h2 = h * h
     c6 = POLY6_NORM / h ** 9
+    ck = c6 * inv_k
     m = normals.shape[0]
     for i in nb.prange(n):
         ax = 0.0
         ay = 0.0
         az = 0.0
+        xi = x[i, 0]
+        yi = x[i, 1]
+        zi = x[i, 2]
+        vxi = v[i, 0]
+        vyi = v[i, 1]
+        vzi = v[i, 2]
         for p in range(start[i], start[i + 1]):
             j = nbr[p]
-            dx = x[i, 0] - x[j, 0]
-            dy = x[i, 1] - x[j, 1]
-            dz = x[i, 2] - x[j, 2]
-            w = mass[j] / rho[j] * poly6(dx * dx + dy * dy + dz * dz, h2, c6) * inv_k
-            ax += w * (v[j, 0] - v[i, 0])
-            ay += w * (v[j, 1] - v[i, 1])
-            az += w * (v[j, 2] - v[i, 2])
+            dx = xi - x[j, 0]
+            dy = yi - x[j, 1]
+            dz = zi - x[j, 2]
+            t = max(h2 - (dx * dx + dy * dy + dz * dz), 0.0)  # poly6, no branch
+            w = mass[j] / rho[j] * (ck * t * t * t)
+            ax += w * (v[j, 0] - vxi)
+            ay += w * (v[j, 1] - vyi)
+            az += w * (v[j, 2] - vzi)
         out = 1.0
         for k in range(m):
             s = (normals[k, 0] * x[i, 0] + normals[k, 1] * x[i, 1] + normals[k, 2] * x[i, 2]
@@ -430,9 +451,9 @@ class PBF(FluidModel):
         # XSPH's c per substep: cfg.viscosity per REFERENCE_DT, a rate independent of substeps
         c = xsph_fraction(cfg.viscosity, dt)
         if c > 0.0:
-            xsph(st.pos, st.vel, n, st.mass, self.rho, start, nbr, normals, offsets, tk.position,
-                 tk.velocity, tk.omega, self.h, c, self.inv_k, pw.F, pw.total, self.shift,
-                 self.vtmp)
+            xsph(st.pos, st.vel, n, st.mass, self.rho, start, nbr, normals, offsets,
+                 tk.position, tk.velocity, tk.omega, self.h, c, self.inv_k, pw.F, pw.total,
+                 self.shift, self.vtmp)
             st.vel[:n] = self.vtmp[:n]
         self.pressure_pa[:n] = -self.lam_sum[:n] * (self.rho0 * self.inv_k
                                                     / (self.mass * dt * dt))
