@@ -13,7 +13,7 @@ from scipy import integrate
 
 from water_tank_sim import octree
 from water_tank_sim.errors import ConfigError
-from water_tank_sim.fluids import FLUID_MODELS, clavet, kernels, measures, pbf, water_scenes
+from water_tank_sim.fluids import FLUID_MODELS, base, clavet, kernels, measures, pbf, water_scenes
 from water_tank_sim.fluids.base import wall_shift
 from water_tank_sim.quaternion import quat_to_axis_angle
 from water_tank_sim.scenes import SCENES
@@ -371,11 +371,12 @@ def test_clavet_displacements_are_the_energy_gradient():
     start, nbr = octree.neighbor_csr(st.pos, 0.0, n, extra=f.h)
     w2, w3 = f.w2, f.w3
     k, k_near, _, _ = f.constants()
-    clavet.clavet_density(st.pos, n, start, nbr, tk.world_normals, tk.world_offsets, f.h, w2.F,
-                          w2.total, w3.F, w3.total, f.shift2, f.shift3, f.rho_hat,
-                          f.rho_near_hat)
+    clavet.clavet_density(st.pos, n, start, start[1:], nbr, tk.world_normals, tk.world_offsets,
+                          f.h, w2.F, w2.total, w3.F, w3.total, f.shift2, f.shift3, False, 0.0,
+                          base.NO_KEEP, base.NO_STOP, f.rho_hat, f.rho_near_hat)
     dx = np.zeros((st.capacity, 3))
-    clavet.clavet_relax(st.pos, n, start, nbr, tk.world_normals, tk.world_offsets, f.h, 1.0, k,
+    clavet.clavet_relax(st.pos, n, start, start[1:], nbr, tk.world_normals, tk.world_offsets,
+                        f.h, 1.0, k,
                         k_near, f.rho0_hat, f.rho_near0_hat, f.rho_hat, f.rho_near_hat, w2.F,
                         w2.total, w2.A, w3.F, w3.total, w3.A, f.shift2, f.shift3, dx)
     eps = 1e-7

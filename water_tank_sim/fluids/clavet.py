@@ -89,9 +89,12 @@
 # water or walls, which only lowers kappa. As c no longer follows the substep, a longer tick
 # costs proportionally more substeps: the default scenes at 60 Hz take 23 (dam_break_clavet)
 # and 15 (tilt_clavet); rate_hz 1 needs 1,373 and is refused unless max_substeps allows it.
-# At Mach 0.1 a particle moves ~h / 20 per substep, so the neighbour rows are built with a
-# skin of SKIN h and reused while no particle has moved further than half of it
-# (base.FluidModel.neighbours_reused).
+# At Mach 0.1 a particle moves ~h / 20 per substep, so the neighbour rows are a two-level
+# Verlet list (base.FluidModel.cut_rows): rows of reach (1 + SKIN) h from a search, and the
+# rows cut from them to (1 + CUT) h by the first pass that needs new ones (the viscosity pass,
+# while it reads them), which all passes read while no pair has moved by more than CUT h since.
+# A pass then reads ~1.3 entries per pair in the support instead of ~2.6, and the loops over
+# the cut rows have no branch (kernels clamped to 0 beyond h).
 # Pressure (reported): p = rho0 ((h / 4) rho0^ P + (h / 6) rho_near0^ P_near), the continuum
 # pressure of the same accelerations (hydrostatic slope within ~10 % at rest).
 
@@ -116,40 +119,77 @@ BETA = 0.5         # quadratic viscosity beta h (dimensionless)
 REST_KAPPA = 0.2   # stiffness number of the rest relaxation of new particles (stable < ~0.3)
 REST_TOL = 1e-4    # ... which stops once they store less than this times their m g H
 REST_MAX_ITER = 200  # ... or after this many passes (a lattice takes 7-70: more when stiffer)
-SKIN = 0.3         # neighbour rows reach (1 + SKIN) h; reused while displacements < SKIN h / 2
+SKIN = 0.3         # searched neighbour rows reach (1 + SKIN) h (cut_rows: rebuilt after (SKIN - CUT) h)
+R_FLOOR = 1e-9      # pair loops floor r at R_FLOOR h (a zero vector at r = 0, no division by 0)
+CUT = 0.1          # the passes read rows cut from those to (1 + CUT) h (FluidModel.cut_rows)
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def clavet_viscosity(x, v, n, start, nbr, h, dt, sigma, beta, v_out):
-    """Linear and quadratic viscosity impulses (Alg. 5), gathered: v_out = v + sum of halves."""
+def clavet_viscosity(x, v, n, start, stop, nbr, h, dt, sigma, beta, record, reach2, keep,
+                     kstop, v_out):
+    """Linear and quadratic viscosity impulses (Alg. 5), gathered: v_out = v + sum of halves.
+
+    Rows nbr[start[i]:stop[i]] (a superset of the pairs within h). With ``record`` the
+    pass also writes the entries closer than sqrt(reach2), in order, to keep[start[i]:
+    kstop[i]] (keep as long as nbr): the shorter rows the substep's later passes use.
+    """
     h2 = h * h
+    inv_h = 1.0 / h
+    hdt = 0.5 * dt
+    r2_floor = (R_FLOOR * h) ** 2
     for i in nb.prange(n):
+        xi = x[i, 0]
+        yi = x[i, 1]
+        zi = x[i, 2]
+        vxi = v[i, 0]
+        vyi = v[i, 1]
+        vzi = v[i, 2]
         ax = 0.0
         ay = 0.0
         az = 0.0
-        for p in range(start[i], start[i + 1]):
-            j = nbr[p]
-            rx = x[j, 0] - x[i, 0]
-            ry = x[j, 1] - x[i, 1]
-            rz = x[j, 2] - x[i, 2]
-            r2 = rx * rx + ry * ry + rz * rz
-            if r2 >= h2 or r2 <= 0.0:
-                continue
-            r = math.sqrt(r2)
-            rx /= r
-            ry /= r
-            rz /= r
-            u = ((v[i, 0] - v[j, 0]) * rx + (v[i, 1] - v[j, 1]) * ry
-                 + (v[i, 2] - v[j, 2]) * rz)
-            if u <= 0.0:
-                continue
-            imp = 0.5 * dt * (1.0 - r / h) * (sigma * u + beta * u * u)
-            ax -= imp * rx
-            ay -= imp * ry
-            az -= imp * rz
-        v_out[i, 0] = v[i, 0] + ax
-        v_out[i, 1] = v[i, 1] + ay
-        v_out[i, 2] = v[i, 2] + az
+        if record:
+            # Verlet rows, most entries beyond h: skip those (and record the cut rows)
+            o = start[i]
+            for p in range(start[i], stop[i]):
+                j = nbr[p]
+                rx = x[j, 0] - xi
+                ry = x[j, 1] - yi
+                rz = x[j, 2] - zi
+                r2 = rx * rx + ry * ry + rz * rz
+                keep[o] = j  # branch-free: the slot is overwritten unless the entry is kept
+                o += np.int64(r2 < reach2)
+                if r2 >= h2 or r2 <= 0.0:
+                    continue
+                # r_hat = (rx, ry, rz) / r: one reciprocal instead of four divisions
+                inv_r = 1.0 / math.sqrt(r2)
+                u = ((vxi - v[j, 0]) * rx + (vyi - v[j, 1]) * ry + (vzi - v[j, 2]) * rz) * inv_r
+                # only approaching pairs (u > 0): a clamp, not an (unpredictable) branch
+                u = max(u, 0.0)
+                imp = hdt * (1.0 - r2 * inv_r * inv_h) * (sigma * u + beta * u * u) * inv_r
+                ax -= imp * rx
+                ay -= imp * ry
+                az -= imp * rz
+            kstop[i] = o
+        else:
+            # cut rows, most entries within h: no branch at all (1.5x faster); an entry at or
+            # beyond h gets w = 0, one at r = 0 a zero vector (r is floored at R_FLOOR h)
+            for p in range(start[i], stop[i]):
+                j = nbr[p]
+                rx = x[j, 0] - xi
+                ry = x[j, 1] - yi
+                rz = x[j, 2] - zi
+                r2 = rx * rx + ry * ry + rz * rz
+                inv_r = 1.0 / math.sqrt(max(r2, r2_floor))
+                w = max(1.0 - r2 * inv_r * inv_h, 0.0)
+                u = ((vxi - v[j, 0]) * rx + (vyi - v[j, 1]) * ry + (vzi - v[j, 2]) * rz) * inv_r
+                u = max(u, 0.0)
+                imp = hdt * w * (sigma * u + beta * u * u) * inv_r
+                ax -= imp * rx
+                ay -= imp * ry
+                az -= imp * rz
+        v_out[i, 0] = vxi + ax
+        v_out[i, 1] = vyi + ay
+        v_out[i, 2] = vzi + az
 
 
 @nb.njit(cache=True, fastmath=True, inline='always')
@@ -159,29 +199,37 @@ def _wall_distance(normals, offsets, x, i, k, shift):
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def clavet_density(x, n, start, nbr, normals, offsets, h, c2, t2, c3, t3, shift2, shift3, rho,
-                   rho_near):
+def clavet_density(x, n, start, stop, nbr, normals, offsets, h, c2, t2, c3, t3, shift2, shift3,
+                   record, reach2, keep, kstop, rho, rho_near):
     """Density and near-density (dimensionless kernel sums, Alg. 2) with the wall continuum.
 
     The walls add T (1 - prod_k (1 - F(s_k + shift) / T)) per kernel (the union of the
-    half-spaces behind them; see the module header).
+    half-spaces behind them; see the module header). Rows and ``record`` as in
+    clavet_viscosity.
     """
-    h2 = h * h
+    inv_h = 1.0 / h
     m = normals.shape[0]
     for i in nb.prange(n):
         d2 = 0.0
         d3 = 0.0
-        for p in range(start[i], start[i + 1]):
+        xi = x[i, 0]
+        yi = x[i, 1]
+        zi = x[i, 2]
+        o = start[i]
+        for p in range(start[i], stop[i]):
             j = nbr[p]
-            dx = x[i, 0] - x[j, 0]
-            dy = x[i, 1] - x[j, 1]
-            dz = x[i, 2] - x[j, 2]
+            dx = xi - x[j, 0]
+            dy = yi - x[j, 1]
+            dz = zi - x[j, 2]
             r2 = dx * dx + dy * dy + dz * dz
-            if r2 >= h2:
-                continue
-            w = 1.0 - math.sqrt(r2) / h
+            if record:  # branch-free: the slot is overwritten unless the entry is kept
+                keep[o] = j
+                o += np.int64(r2 < reach2)
+            w = max(1.0 - math.sqrt(r2) * inv_h, 0.0)  # 0 at and beyond h: no branch
             d2 += w * w
             d3 += w * w * w
+        if record:
+            kstop[i] = o
         out2 = 1.0
         out3 = 1.0
         for k in range(m):
@@ -194,7 +242,7 @@ def clavet_density(x, n, start, nbr, normals, offsets, h, c2, t2, c3, t3, shift2
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def clavet_relax(x, n, start, nbr, normals, offsets, h, dt, k, k_near, rho0, rho_near0, rho,
+def clavet_relax(x, n, start, stop, nbr, normals, offsets, h, dt, k, k_near, rho0, rho_near0, rho,
                  rho_near, c2, t2, a2, c3, t3, a3, shift2, shift3, dx_out):
     """Gathered double density relaxation displacements (Alg. 2, Jacobi form) [m].
 
@@ -202,28 +250,32 @@ def clavet_relax(x, n, start, nbr, normals, offsets, h, dt, k, k_near, rho0, rho
     of their density term, dx_i += dt^2 ((h / 4) P_i A_2(s_k) prod_2 + (h / 6) P_near_i
     A_3(s_k) prod_3) n_k, prod_p = prod_{l != k} (1 - F_p(s_l) / T_p).
     """
-    h2 = h * h
+    inv_h = 1.0 / h
+    r2_floor = (R_FLOOR * h) ** 2
     dt2 = dt * dt
+    hdt2 = 0.5 * dt2
     m = normals.shape[0]
     for i in nb.prange(n):
         pi = k * max(rho[i] - rho0, 0.0)
         ni = k_near * max(rho_near[i] - rho_near0, 0.0)
+        xi = x[i, 0]
+        yi = x[i, 1]
+        zi = x[i, 2]
         ax = 0.0
         ay = 0.0
         az = 0.0
-        for p in range(start[i], start[i + 1]):
+        for p in range(start[i], stop[i]):
             j = nbr[p]
-            rx = x[j, 0] - x[i, 0]
-            ry = x[j, 1] - x[i, 1]
-            rz = x[j, 2] - x[i, 2]
+            rx = x[j, 0] - xi
+            ry = x[j, 1] - yi
+            rz = x[j, 2] - zi
             r2 = rx * rx + ry * ry + rz * rz
-            if r2 >= h2 or r2 <= 0.0:
-                continue
-            r = math.sqrt(r2)
-            w = 1.0 - r / h
+            # no branch: w = 0 at and beyond h, a zero vector at r = 0 (floored r)
+            inv_r = 1.0 / math.sqrt(max(r2, r2_floor))
+            w = max(1.0 - r2 * inv_r * inv_h, 0.0)
             pj = k * max(rho[j] - rho0, 0.0)
             nj = k_near * max(rho_near[j] - rho_near0, 0.0)
-            d = 0.5 * dt2 * ((pi + pj) * w + (ni + nj) * w * w) / r
+            d = hdt2 * ((pi + pj) * w + (ni + nj) * w * w) * inv_r
             ax -= d * rx
             ay -= d * ry
             az -= d * rz
@@ -339,11 +391,13 @@ class Clavet(FluidModel):
             if base.max_displacement(st.pos, ref, n) > 0.5 * SKIN * self.h:
                 start, nbr = octree.neighbor_csr(st.pos, 0.0, n, extra=self.h * (1.0 + SKIN))
                 ref = st.pos[:n].copy()
-            clavet_density(st.pos, n, start, nbr, normals, offsets, self.h, w2.F, w2.total, w3.F,
-                           w3.total, self.shift2, self.shift3, self.rho_hat, self.rho_near_hat)
+            clavet_density(st.pos, n, start, start[1:], nbr, normals, offsets, self.h, w2.F,
+                           w2.total, w3.F, w3.total, self.shift2, self.shift3, False, 0.0,
+                           base.NO_KEEP, base.NO_STOP, self.rho_hat, self.rho_near_hat)
             if passes >= REST_MAX_ITER or self._energy(first, n) <= allowed:
                 return passes
-            clavet_relax(st.pos, n, start, nbr, normals, offsets, self.h, dt_r, k, k_near,
+            clavet_relax(st.pos, n, start, start[1:], nbr, normals, offsets, self.h, dt_r, k,
+                         k_near,
                          self.rho0_hat, self.rho_near0_hat, self.rho_hat, self.rho_near_hat,
                          w2.F, w2.total, w2.A, w3.F, w3.total, w3.A, self.shift2, self.shift3,
                          self.dx)
@@ -390,21 +444,27 @@ class Clavet(FluidModel):
         base.predict(st.pos, st.vel, self.xprev, n, self._gz(), dt)
         self.project()
         self._timed('integrate', t0)
-        start, nbr = self.neighbours_reused(SKIN)
-        t0 = _time.perf_counter()
+        reach = self.h * (1.0 + CUT)
         if sigma > 0.0 or beta > 0.0:
-            clavet_viscosity(st.pos, st.vel, n, start, nbr, self.h, dt, sigma, beta, self.vtmp)
+            start, stop, nbr, rec, keep, kstop = self.cut_rows(SKIN, CUT)
+            t0 = _time.perf_counter()
+            clavet_viscosity(st.pos, st.vel, n, start, stop, nbr, self.h, dt, sigma, beta, rec,
+                             reach * reach, keep, kstop, self.vtmp)
             # re-predict with the new velocities: x* = x_prev + v dt
             st.pos[:n] = self.xprev[:n] + self.vtmp[:n] * dt
             st.vel[:n] = self.vtmp[:n]
             self.project()
-        self._timed('viscosity', t0)
+            self._timed('viscosity', t0)
+        start, stop, nbr, rec, keep, kstop = self.cut_rows(SKIN, CUT)
         t0 = _time.perf_counter()
         normals, offsets = tk.world_normals, tk.world_offsets
         w2, w3 = self.w2, self.w3
-        clavet_density(st.pos, n, start, nbr, normals, offsets, self.h, w2.F, w2.total, w3.F,
-                       w3.total, self.shift2, self.shift3, self.rho_hat, self.rho_near_hat)
-        clavet_relax(st.pos, n, start, nbr, normals, offsets, self.h, dt, k, k_near,
+        clavet_density(st.pos, n, start, stop, nbr, normals, offsets, self.h, w2.F, w2.total,
+                       w3.F, w3.total, self.shift2, self.shift3, rec, reach * reach, keep, kstop,
+                       self.rho_hat, self.rho_near_hat)
+        if rec:  # the rows just cut
+            stop, nbr = kstop, keep
+        clavet_relax(st.pos, n, start, stop, nbr, normals, offsets, self.h, dt, k, k_near,
                      self.rho0_hat, self.rho_near0_hat, self.rho_hat, self.rho_near_hat,
                      w2.F, w2.total, w2.A, w3.F, w3.total, w3.A, self.shift2, self.shift3,
                      self.dx)
@@ -430,8 +490,9 @@ class Clavet(FluidModel):
         rho = np.empty(n)
         rho_near = np.empty(n)
         w2, w3 = self.w2, self.w3
-        clavet_density(st.pos, n, start, nbr, tk.world_normals, tk.world_offsets, self.h, w2.F,
-                       w2.total, w3.F, w3.total, self.shift2, self.shift3, rho, rho_near)
+        clavet_density(st.pos, n, start, start[1:], nbr, tk.world_normals, tk.world_offsets,
+                       self.h, w2.F, w2.total, w3.F, w3.total, self.shift2, self.shift3, False,
+                       0.0, base.NO_KEEP, base.NO_STOP, rho, rho_near)
         return self._energy(0, n, rho, rho_near)
 
     def measure_density(self) -> tuple[np.ndarray, np.ndarray]:
