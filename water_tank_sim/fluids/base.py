@@ -47,14 +47,16 @@ NO_KEEP = np.zeros(1, ROW_DTYPE)  # a pass's recording outputs when it does not 
 NO_STOP = np.zeros(1, np.int64)
 
 
-@nb.njit(cache=True)
-def rows_from_pairs(pi, pj, n, start, tmp, nbr):
+@nb.njit(cache=True, parallel=True)
+def rows_from_pairs(pi, pj, n, nblk, start, tmp, nbr):
     """Full symmetric CSR rows, each ascending, from unique pairs in any order.
 
     Two stable scatters instead of a sort per row: the pairs into unsorted rows (tmp), then
     the transpose of those rows (column c visited in ascending order appends c to each of its
     rows), which leaves every row ascending because the relation is symmetric. Same output as
-    octree.neighbor_csr (cellgrid's scatter then an insertion sort of every row).
+    octree.neighbor_csr (cellgrid's scatter then an insertion sort of every row). Both scatters
+    run in nblk blocks of destination rows (each block reads everything, writes only its
+    rows), so the result does not depend on nblk or the thread count.
     """
     start[:] = 0
     for p in range(pi.shape[0]):
@@ -63,19 +65,29 @@ def rows_from_pairs(pi, pj, n, start, tmp, nbr):
     for i in range(n):
         start[i + 1] += start[i]
     fill = start[:n].copy()
-    for p in range(pi.shape[0]):
-        i = pi[p]
-        j = pj[p]
-        tmp[fill[i]] = j
-        fill[i] += 1
-        tmp[fill[j]] = i
-        fill[j] += 1
+    step = (n + nblk - 1) // nblk
+    for b in nb.prange(nblk):
+        lo = b * step
+        hi = min(n, lo + step)
+        for p in range(pi.shape[0]):
+            i = pi[p]
+            j = pj[p]
+            if lo <= i < hi:
+                tmp[fill[i]] = j
+                fill[i] += 1
+            if lo <= j < hi:
+                tmp[fill[j]] = i
+                fill[j] += 1
     fill[:] = start[:n]
-    for c in range(n):
-        for q in range(start[c], start[c + 1]):
-            r = tmp[q]
-            nbr[fill[r]] = c
-            fill[r] += 1
+    for b in nb.prange(nblk):
+        lo = b * step
+        hi = min(n, lo + step)
+        for c in range(n):
+            for q in range(start[c], start[c + 1]):
+                r = tmp[q]
+                if lo <= r < hi:
+                    nbr[fill[r]] = c
+                    fill[r] += 1
 
 
 def neighbor_rows(pos, n, reach):
@@ -93,7 +105,7 @@ def neighbor_rows(pos, n, reach):
     start = np.empty(n + 1, np.int64)
     tmp = np.empty(2 * pi.shape[0], ROW_DTYPE)
     nbr = np.empty(2 * pi.shape[0], ROW_DTYPE)
-    rows_from_pairs(pi, pj, n, start, tmp, nbr)
+    rows_from_pairs(pi, pj, n, nb.get_num_threads(), start, tmp, nbr)
     return start, nbr
 
 
