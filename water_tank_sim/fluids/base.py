@@ -38,7 +38,9 @@ if TYPE_CHECKING:
 # ones). Both kernels fall smoothly to 0 at h and a solve moves particles by << h, so a pair
 # that enters the support during the substep's iterations is negligible (W(0.95 h) ~ 1e-3
 # W(0)); a skin would only make every pass slower, unless the rows are reused over several
-# substeps (neighbours_reused, as clavet does).
+# substeps (neighbours_reused; clavet reads them through the two-level cut_rows). PBF moves
+# ~0.1 h per substep (relative, the two fastest particles), so Verlet rows do not pay there:
+# measured, the search saved was spent again in the first pass over the longer rows.
 NEIGHBOUR_SKIN = 0.0
 # The models' neighbour rows (neighbor_rows, FluidModel.cut_rows) hold int32 indices: half the
 # memory traffic of the octree's int64 rows in every pass that reads them.
