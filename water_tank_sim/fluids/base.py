@@ -49,40 +49,129 @@ NO_KEEP = np.zeros(1, ROW_DTYPE)  # a pass's recording outputs when it does not 
 NO_STOP = np.zeros(1, np.int64)
 
 
+# Neighbour rows (neighbor_rows): the same rows as octree.neighbor_csr(pos, 0.0, n, extra=reach),
+# built for the fluids' equal radii. cellgrid's method (cells of edge >= reach, a stable
+# counting sort, pairs from the half shell of five contiguous runs per particle, a count pass
+# and a fill pass, both parallel and each writing only its own slots) with two differences:
+# the fill pass stores without a branch (the slot is overwritten unless the pair is kept) and
+# keeps only j, and the rows come from two stable scatters instead of a sort of every row
+# (rows_from_half). Same float test as the octree (no fastmath), so the same pair set.
+
+
+@nb.njit(cache=True, parallel=True, error_model='numpy')
+def _cell_keys(p, lo, inv_cs, nx, ny, nz, key):
+    for i in nb.prange(p.shape[0]):
+        cx = min(max(np.int64((p[i, 0] - lo[0]) * inv_cs), 0), nx - 1)
+        cy = min(max(np.int64((p[i, 1] - lo[1]) * inv_cs), 0), ny - 1)
+        cz = min(max(np.int64((p[i, 2] - lo[2]) * inv_cs), 0), nz - 1)
+        key[i] = (cz * ny + cy) * nx + cx
+
+
+@nb.njit(cache=True)
+def _sort_cells(key, ncell, p, cstart, sidx, skey, sp):
+    """Stable counting sort by cell: cstart (ncell + 2,) first slot per cell, sidx the original
+    index of each slot, sp the positions in slot order."""
+    cstart[:] = 0
+    n = key.shape[0]
+    for i in range(n):
+        cstart[key[i] + 1] += 1
+    for k in range(ncell + 1):
+        cstart[k + 1] += cstart[k]
+    fill = cstart[:ncell].copy()
+    for i in range(n):
+        k = key[i]
+        s = fill[k]
+        fill[k] = s + 1
+        sidx[s] = i
+        skey[s] = k
+        sp[s, 0] = p[i, 0]
+        sp[s, 1] = p[i, 1]
+        sp[s, 2] = p[i, 2]
+
+
+@nb.njit(cache=True, parallel=True, error_model='numpy')
+def _half_shell(sp, sidx, skey, cstart, nx, ny, nz, reach2, fill, offs, cnt, hj):
+    """Slot a's pairs with later slots of its half shell: count them (cnt[a]) or, with
+    ``fill``, write the partners' original indices to hj[offs[a]:offs[a] + cnt[a]]."""
+    for a in nb.prange(sp.shape[0]):
+        k = skey[a]
+        cx = k % nx
+        cy = (k // nx) % ny
+        cz = k // (nx * ny)
+        xa = sp[a, 0]
+        ya = sp[a, 1]
+        za = sp[a, 2]
+        o = offs[a] if fill else 0
+        end = o + cnt[a] if fill else 0
+        x0 = max(cx - 1, 0)
+        x1 = min(cx + 1, nx - 1)
+        for run in range(5):
+            if run == 0:  # own cell (later slots) and the +x cell: one run
+                b0 = a + 1
+                b1 = cstart[k + 2] if cx + 1 < nx else cstart[k + 1]
+            else:  # the x-adjacent cells of rows (dy, dz) = (+1, 0), (-1, +1), (0, +1), (+1, +1)
+                ry = cy + 1 if run == 1 or run == 4 else (cy - 1 if run == 2 else cy)
+                rz = cz if run == 1 else cz + 1
+                if ry < 0 or ry >= ny or rz >= nz:
+                    continue
+                row = (rz * ny + ry) * nx
+                b0 = cstart[row + x0]
+                b1 = cstart[row + x1 + 1]
+            if fill:
+                for b in range(b0, b1):
+                    dx = xa - sp[b, 0]
+                    dy = ya - sp[b, 1]
+                    dz = za - sp[b, 2]
+                    if o < end:  # true until a's last pair: predicted
+                        hj[o] = sidx[b]
+                    o += np.int64(dx * dx + dy * dy + dz * dz < reach2)
+            else:
+                for b in range(b0, b1):
+                    dx = xa - sp[b, 0]
+                    dy = ya - sp[b, 1]
+                    dz = za - sp[b, 2]
+                    o += np.int64(dx * dx + dy * dy + dz * dz < reach2)
+        if not fill:
+            cnt[a] = o
+
+
 @nb.njit(cache=True, parallel=True)
-def rows_from_pairs(pi, pj, n, nblk, start, tmp, nbr):
-    """Full symmetric CSR rows, each ascending, from unique pairs in any order.
+def rows_from_half(sidx, offs, cnt, hj, n, nblk, start, tmp, nbr):
+    """Full symmetric rows, each ascending, from the half-shell pairs (sidx[a], hj[q]).
 
     Two stable scatters instead of a sort per row: the pairs into unsorted rows (tmp), then
     the transpose of those rows (column c visited in ascending order appends c to each of its
-    rows), which leaves every row ascending because the relation is symmetric. Same output as
-    octree.neighbor_csr (cellgrid's scatter then an insertion sort of every row). Both scatters
-    run in nblk blocks of destination rows (each block reads everything, writes only its
-    rows), so the result does not depend on nblk or the thread count.
+    rows), which leaves every row ascending because the relation is symmetric. Both scatters
+    run in nblk blocks of destination rows (each block reads everything and writes only its
+    own rows, in the same order), so the result does not depend on nblk or the threads.
     """
     start[:] = 0
-    for p in range(pi.shape[0]):
-        start[pi[p] + 1] += 1
-        start[pj[p] + 1] += 1
+    m = sidx.shape[0]
+    for a in range(m):
+        start[sidx[a] + 1] += cnt[a]
+        for q in range(offs[a], offs[a] + cnt[a]):
+            start[hj[q] + 1] += 1
     for i in range(n):
         start[i + 1] += start[i]
     fill = start[:n].copy()
     step = (n + nblk - 1) // nblk
-    for b in nb.prange(nblk):
-        lo = b * step
+    for blk in nb.prange(nblk):
+        lo = blk * step
         hi = min(n, lo + step)
-        for p in range(pi.shape[0]):
-            i = pi[p]
-            j = pj[p]
-            if lo <= i < hi:
-                tmp[fill[i]] = j
-                fill[i] += 1
-            if lo <= j < hi:
-                tmp[fill[j]] = i
-                fill[j] += 1
+        for a in range(m):
+            i = sidx[a]
+            own = lo <= i < hi
+            for q in range(offs[a], offs[a] + cnt[a]):
+                j = hj[q]
+                if own:
+                    tmp[fill[i]] = j
+                    fill[i] += 1
+                if lo <= j < hi:
+                    tmp[fill[j]] = i
+                    fill[j] += 1
     fill[:] = start[:n]
-    for b in nb.prange(nblk):
-        lo = b * step
+    for blk in nb.prange(nblk):
+        lo = blk * step
         hi = min(n, lo + step)
         for c in range(n):
             for q in range(start[c], start[c + 1]):
@@ -93,9 +182,9 @@ def rows_from_pairs(pi, pj, n, nblk, start, tmp, nbr):
 
 
 def neighbor_rows(pos, n, reach):
-    """octree.neighbor_csr(pos, 0.0, n, extra=reach) (the same rows, entry for entry), faster:
-    cellgrid's parallel pair search, then rows_from_pairs instead of a sort of every row.
-    Falls back to the octree when the cell grid does not apply (a sparse cloud)."""
+    """octree.neighbor_csr(pos, 0.0, n, extra=reach), the same rows entry for entry (int32
+    indices), ~1.5x faster (see above). Falls back to the octree when a dense cell grid does
+    not apply (a sparse cloud)."""
     p = np.ascontiguousarray(pos[:n], dtype=np.float64)
     if n < 2 or not (np.isfinite(p).all() and reach > 0.0):
         return octree.neighbor_csr(pos, 0.0, n, extra=reach)
@@ -103,11 +192,28 @@ def neighbor_rows(pos, n, reach):
     plan = cellgrid.grid_dims(lo, p.max(axis=0), reach, n)
     if plan is None:
         return octree.neighbor_csr(pos, 0.0, n, extra=reach)
-    pi, pj = cellgrid.grid_pairs(p, np.zeros(n), float(reach), lo, *plan, sort=False)
+    cs, (nx, ny, nz) = plan
+    ncell = nx * ny * nz
+    key = np.empty(n, np.int64)
+    _cell_keys(p, lo, 1.0 / cs, nx, ny, nz, key)
+    cstart = np.empty(ncell + 2, np.int64)
+    sidx = np.empty(n, np.int64)
+    skey = np.empty(n, np.int64)
+    sp = np.empty((n, 3))
+    _sort_cells(key, ncell, p, cstart, sidx, skey, sp)
+    cnt = np.empty(n, np.int64)
+    offs = np.zeros(n, np.int64)
+    extra = float(reach)
+    reach2 = extra * extra  # octree's test: (r_i + r_j + extra)^2 with r = 0
+    _half_shell(sp, sidx, skey, cstart, nx, ny, nz, reach2, False, offs, cnt, NO_KEEP)
+    np.cumsum(cnt[:-1], out=offs[1:])
+    total = int(offs[-1] + cnt[-1])
+    hj = np.empty(total, ROW_DTYPE)
+    _half_shell(sp, sidx, skey, cstart, nx, ny, nz, reach2, True, offs, cnt, hj)
     start = np.empty(n + 1, np.int64)
-    tmp = np.empty(2 * pi.shape[0], ROW_DTYPE)
-    nbr = np.empty(2 * pi.shape[0], ROW_DTYPE)
-    rows_from_pairs(pi, pj, n, nb.get_num_threads(), start, tmp, nbr)
+    tmp = np.empty(2 * total, ROW_DTYPE)
+    nbr = np.empty(2 * total, ROW_DTYPE)
+    rows_from_half(sidx, offs, cnt, hj, n, nb.get_num_threads(), start, tmp, nbr)
     return start, nbr
 
 
