@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 import numba as nb
 import numpy as np
 
-from .. import octree, walls
+from .. import cellgrid, octree, walls
 from ..integrate import max_displacement  # noqa: F401  (also used as base.max_displacement)
 from ..integrate import pair_drift_bound
 from . import measures
@@ -38,8 +38,183 @@ if TYPE_CHECKING:
 # ones). Both kernels fall smoothly to 0 at h and a solve moves particles by << h, so a pair
 # that enters the support during the substep's iterations is negligible (W(0.95 h) ~ 1e-3
 # W(0)); a skin would only make every pass slower, unless the rows are reused over several
-# substeps (neighbours_reused, as clavet does).
+# substeps (neighbours_reused; clavet reads them through the two-level cut_rows). PBF moves
+# ~0.1 h per substep (relative, the two fastest particles), so Verlet rows do not pay there:
+# measured, the search saved was spent again in the first pass over the longer rows.
 NEIGHBOUR_SKIN = 0.0
+# The models' neighbour rows (neighbor_rows, FluidModel.cut_rows) hold int32 indices: half the
+# memory traffic of the octree's int64 rows in every pass that reads them.
+ROW_DTYPE = np.int32
+NO_KEEP = np.zeros(1, ROW_DTYPE)  # a pass's recording outputs when it does not record
+NO_STOP = np.zeros(1, np.int64)
+
+
+# Neighbour rows (neighbor_rows): the same rows as octree.neighbor_csr(pos, 0.0, n, extra=reach),
+# built for the fluids' equal radii. cellgrid's method (cells of edge >= reach, a stable
+# counting sort, pairs from the half shell of five contiguous runs per particle, a count pass
+# and a fill pass, both parallel and each writing only its own slots) with two differences:
+# the fill pass stores without a branch (the slot is overwritten unless the pair is kept) and
+# keeps only j, and the rows come from two stable scatters instead of a sort of every row
+# (rows_from_half). Same float test as the octree (no fastmath), so the same pair set.
+
+
+@nb.njit(cache=True, parallel=True, error_model='numpy')
+def _cell_keys(p, lo, inv_cs, nx, ny, nz, key):
+    for i in nb.prange(p.shape[0]):
+        cx = min(max(np.int64((p[i, 0] - lo[0]) * inv_cs), 0), nx - 1)
+        cy = min(max(np.int64((p[i, 1] - lo[1]) * inv_cs), 0), ny - 1)
+        cz = min(max(np.int64((p[i, 2] - lo[2]) * inv_cs), 0), nz - 1)
+        key[i] = (cz * ny + cy) * nx + cx
+
+
+@nb.njit(cache=True)
+def _sort_cells(key, ncell, p, cstart, sidx, skey, sp):
+    """Stable counting sort by cell: cstart (ncell + 2,) first slot per cell, sidx the original
+    index of each slot, sp the positions in slot order."""
+    cstart[:] = 0
+    n = key.shape[0]
+    for i in range(n):
+        cstart[key[i] + 1] += 1
+    for k in range(ncell + 1):
+        cstart[k + 1] += cstart[k]
+    fill = cstart[:ncell].copy()
+    for i in range(n):
+        k = key[i]
+        s = fill[k]
+        fill[k] = s + 1
+        sidx[s] = i
+        skey[s] = k
+        sp[s, 0] = p[i, 0]
+        sp[s, 1] = p[i, 1]
+        sp[s, 2] = p[i, 2]
+
+
+@nb.njit(cache=True, parallel=True, error_model='numpy')
+def _half_shell(sp, sidx, skey, cstart, nx, ny, nz, reach2, fill, offs, cnt, hj):
+    """Slot a's pairs with later slots of its half shell: count them (cnt[a]) or, with
+    ``fill``, write the partners' original indices to hj[offs[a]:offs[a] + cnt[a]]."""
+    for a in nb.prange(sp.shape[0]):
+        k = skey[a]
+        cx = k % nx
+        cy = (k // nx) % ny
+        cz = k // (nx * ny)
+        xa = sp[a, 0]
+        ya = sp[a, 1]
+        za = sp[a, 2]
+        o = offs[a] if fill else 0
+        end = o + cnt[a] if fill else 0
+        x0 = max(cx - 1, 0)
+        x1 = min(cx + 1, nx - 1)
+        for run in range(5):
+            if run == 0:  # own cell (later slots) and the +x cell: one run
+                b0 = a + 1
+                b1 = cstart[k + 2] if cx + 1 < nx else cstart[k + 1]
+            else:  # the x-adjacent cells of rows (dy, dz) = (+1, 0), (-1, +1), (0, +1), (+1, +1)
+                ry = cy + 1 if run == 1 or run == 4 else (cy - 1 if run == 2 else cy)
+                rz = cz if run == 1 else cz + 1
+                if ry < 0 or ry >= ny or rz >= nz:
+                    continue
+                row = (rz * ny + ry) * nx
+                b0 = cstart[row + x0]
+                b1 = cstart[row + x1 + 1]
+            if fill:
+                for b in range(b0, b1):
+                    dx = xa - sp[b, 0]
+                    dy = ya - sp[b, 1]
+                    dz = za - sp[b, 2]
+                    if o < end:  # true until a's last pair: predicted
+                        hj[o] = sidx[b]
+                    o += np.int64(dx * dx + dy * dy + dz * dz < reach2)
+            else:
+                for b in range(b0, b1):
+                    dx = xa - sp[b, 0]
+                    dy = ya - sp[b, 1]
+                    dz = za - sp[b, 2]
+                    o += np.int64(dx * dx + dy * dy + dz * dz < reach2)
+        if not fill:
+            cnt[a] = o
+
+
+@nb.njit(cache=True, parallel=True)
+def rows_from_half(sidx, offs, cnt, hj, n, nblk, start, tmp, nbr):
+    """Full symmetric rows, each ascending, from the half-shell pairs (sidx[a], hj[q]).
+
+    Two stable scatters instead of a sort per row: the pairs into unsorted rows (tmp), then
+    the transpose of those rows (column c visited in ascending order appends c to each of its
+    rows), which leaves every row ascending because the relation is symmetric. Both scatters
+    run in nblk blocks of destination rows (each block reads everything and writes only its
+    own rows, in the same order), so the result does not depend on nblk or the threads.
+    """
+    start[:] = 0
+    m = sidx.shape[0]
+    for a in range(m):
+        start[sidx[a] + 1] += cnt[a]
+        for q in range(offs[a], offs[a] + cnt[a]):
+            start[hj[q] + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    fill = start[:n].copy()
+    step = (n + nblk - 1) // nblk
+    for blk in nb.prange(nblk):
+        lo = blk * step
+        hi = min(n, lo + step)
+        for a in range(m):
+            i = sidx[a]
+            own = lo <= i < hi
+            for q in range(offs[a], offs[a] + cnt[a]):
+                j = hj[q]
+                if own:
+                    tmp[fill[i]] = j
+                    fill[i] += 1
+                if lo <= j < hi:
+                    tmp[fill[j]] = i
+                    fill[j] += 1
+    fill[:] = start[:n]
+    for blk in nb.prange(nblk):
+        lo = blk * step
+        hi = min(n, lo + step)
+        for c in range(n):
+            for q in range(start[c], start[c + 1]):
+                r = tmp[q]
+                if lo <= r < hi:
+                    nbr[fill[r]] = c
+                    fill[r] += 1
+
+
+def neighbor_rows(pos, n, reach):
+    """octree.neighbor_csr(pos, 0.0, n, extra=reach), the same rows entry for entry (int32
+    indices), ~1.5x faster (see above). Falls back to the octree when a dense cell grid does
+    not apply (a sparse cloud)."""
+    p = np.ascontiguousarray(pos[:n], dtype=np.float64)
+    if n < 2 or not (np.isfinite(p).all() and reach > 0.0):
+        return octree.neighbor_csr(pos, 0.0, n, extra=reach)
+    lo = p.min(axis=0)
+    plan = cellgrid.grid_dims(lo, p.max(axis=0), reach, n)
+    if plan is None:
+        return octree.neighbor_csr(pos, 0.0, n, extra=reach)
+    cs, (nx, ny, nz) = plan
+    ncell = nx * ny * nz
+    key = np.empty(n, np.int64)
+    _cell_keys(p, lo, 1.0 / cs, nx, ny, nz, key)
+    cstart = np.empty(ncell + 2, np.int64)
+    sidx = np.empty(n, np.int64)
+    skey = np.empty(n, np.int64)
+    sp = np.empty((n, 3))
+    _sort_cells(key, ncell, p, cstart, sidx, skey, sp)
+    cnt = np.empty(n, np.int64)
+    offs = np.zeros(n, np.int64)
+    extra = float(reach)
+    reach2 = extra * extra  # octree's test: (r_i + r_j + extra)^2 with r = 0
+    _half_shell(sp, sidx, skey, cstart, nx, ny, nz, reach2, False, offs, cnt, NO_KEEP)
+    np.cumsum(cnt[:-1], out=offs[1:])
+    total = int(offs[-1] + cnt[-1])
+    hj = np.empty(total, ROW_DTYPE)
+    _half_shell(sp, sidx, skey, cstart, nx, ny, nz, reach2, True, offs, cnt, hj)
+    start = np.empty(n + 1, np.int64)
+    tmp = np.empty(2 * total, ROW_DTYPE)
+    nbr = np.empty(2 * total, ROW_DTYPE)
+    rows_from_half(sidx, offs, cnt, hj, n, nb.get_num_threads(), start, tmp, nbr)
+    return start, nbr
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
@@ -73,7 +248,8 @@ def sph_density(x, n, mass, start, nbr, normals, offsets, h, rho0, c_f, total_f,
             dx = xi - x[j, 0]
             dy = yi - x[j, 1]
             dz = zi - x[j, 2]
-            acc += mass[j] * poly6(dx * dx + dy * dy + dz * dz, h2, c6)
+            t = max(h2 - (dx * dx + dy * dy + dz * dz), 0.0)  # poly6, no branch
+            acc += mass[j] * (c6 * t * t * t)
         out = 1.0
         for k in range(m):
             s = normals[k, 0] * xi + normals[k, 1] * yi + normals[k, 2] * zi - offsets[k]
@@ -252,6 +428,12 @@ class FluidModel:
         self._nbr_n = -1                     # their particle count (-1: none)
         self._nbr_skin = 0.0
         self.neighbour_builds = 0
+        self._cut_pos = np.zeros((cap, 3))  # positions level 2 of cut_rows was cut on
+        self._cut_n = -1
+        self._cut_of = None                 # the level-1 rows it was cut from
+        self.row_cuts = 0                   # level-2 cuts (cut_rows), for diagnostics
+        self._cut_keep = np.zeros(1, ROW_DTYPE)
+        self._cut_stop = np.zeros(1, np.int64)
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self) -> None:
@@ -259,6 +441,9 @@ class FluidModel:
         self._known = 0
         self._nbr = None
         self._nbr_n = -1
+        self._cut_n = -1
+        self._cut_of = None
+        self.row_cuts = 0
         self.neighbour_builds = 0
         self.last_error = (0.0, 0.0)
         self.rho[:] = 0.0
@@ -308,12 +493,13 @@ class FluidModel:
         """CSR neighbour rows of the current positions within (1 + skin) h (octree)."""
         t0 = _time.perf_counter()
         st = self.sim.state
-        self._nbr = octree.neighbor_csr(st.pos, 0.0, st.n, extra=self.h * (1.0 + skin))
+        self._nbr = neighbor_rows(st.pos, st.n, self.h * (1.0 + skin))
         self._nbr_n = -1  # not rows that neighbours_reused() may keep
         self._timed('neighbours', t0)
         return self._nbr
 
-    def neighbours_reused(self, skin: float) -> tuple[np.ndarray, np.ndarray]:
+    def neighbours_reused(self, skin: float, margin: float = 0.0
+                          ) -> tuple[np.ndarray, np.ndarray]:
         """CSR rows within (1 + skin) h of the positions they were built on (a Verlet list).
 
         Rows built on positions x0 hold every pair closer than (1 + skin) h there; while no
@@ -323,21 +509,59 @@ class FluidModel:
         r >= h). Rebuilt when the count changed or particles moved further (a reset, a spawn or
         a teleport trips the same test). The decision depends on the state only, so runs stay deterministic; the extra
         rows do change how each row's sum is grouped (fastmath), so results differ in the last
-        bits from a search every substep.
+        bits from a search every substep. With ``margin`` the rows must hold every pair closer
+        than (1 + margin) h (rebuilt once pairs may have moved by (skin - margin) h).
         """
         st = self.sim.state
         n = st.n
         if (self._nbr is not None and n == self._nbr_n and skin == self._nbr_skin
-                and pair_drift_bound(st.pos, self._nbr_pos, n) <= skin * self.h):
+                and pair_drift_bound(st.pos, self._nbr_pos, n) <= (skin - margin) * self.h):
             return self._nbr
         t0 = _time.perf_counter()
-        self._nbr = octree.neighbor_csr(st.pos, 0.0, n, extra=self.h * (1.0 + skin))
+        self._nbr = neighbor_rows(st.pos, n, self.h * (1.0 + skin))
         self._nbr_pos[:n] = st.pos[:n]
         self._nbr_n = n
         self._nbr_skin = skin
         self.neighbour_builds += 1
         self._timed('neighbours', t0)
         return self._nbr
+
+    def cut_rows(self, skin: float, cut: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray, np.ndarray]:
+        """Rows for a pair pass at the current positions, from a two-level Verlet list.
+
+        Level 1 is neighbours_reused(skin): rows of reach (1 + skin) h from a search. Level 2
+        are the level-1 entries within (1 + cut) h of the positions x_c they were cut on, each
+        row in level-1 (ascending) order: nbr[start[i]:stop[i]] (int32, in level 1's slots).
+        While no pair can have moved by more than cut h since x_c (pair_drift_bound) level 2
+        holds every pair within h, which is all the kernels use; level 1 then is not read at
+        all. Otherwise the pass gets level 1 (made to hold every pair within (1 + cut) h now)
+        and must cut level 2 while it reads it: writing each row's entries closer than
+        (1 + cut) h, in order, to keep[start[i]:kstop[i]] (the two buffers returned; recording
+        True). Every decision depends on the state only: deterministic.
+
+        Returns:
+            (start, stop, nbr, recording, keep, kstop).
+        """
+        st = self.sim.state
+        n = st.n
+        t0 = _time.perf_counter()
+        if (self._cut_n == n and self._cut_of is self._nbr
+                and pair_drift_bound(st.pos, self._cut_pos, n) <= cut * self.h):
+            self._timed('neighbours', t0)
+            return self._nbr[0], self._cut_stop, self._cut_keep, False, NO_KEEP, NO_STOP
+        self._timed('neighbours', t0)
+        start, vnbr = self.neighbours_reused(skin, cut)
+        t0 = _time.perf_counter()
+        if self._cut_keep.shape[0] < vnbr.shape[0] or self._cut_stop.shape[0] != n:
+            self._cut_keep = np.empty(vnbr.shape[0], ROW_DTYPE)
+            self._cut_stop = np.empty(n, np.int64)
+        self._cut_pos[:n] = st.pos[:n]
+        self.row_cuts += 1
+        self._cut_n = n
+        self._cut_of = self._nbr
+        self._timed('neighbours', t0)
+        return start, start[1:], vnbr, True, self._cut_keep, self._cut_stop
 
     def project(self) -> None:
         """Positions into every wall (radius margin); velocities are left to the model."""
