@@ -576,3 +576,29 @@ def test_default_scenes_run(scene):
     m = sim.metrics()
     assert m['finite'] and m['contained'] and m['particles'] > 0
     assert m['density_error_mean'] < (0.02 if 'clavet' not in scene else 0.05)
+
+
+@pytest.mark.parametrize('threads', [1, 2])
+def test_neighbor_rows_match_the_octree(threads):
+    """The fluids' own row builder gives octree.neighbor_csr's rows entry for entry (random
+    cloud with duplicate points and a clustered corner), at any thread count."""
+    import numba
+
+    from water_tank_sim import octree
+    from water_tank_sim.fluids.base import neighbor_rows
+
+    rng = np.random.default_rng(7)
+    pos = np.concatenate([rng.random((3000, 3)), 0.01 * rng.random((300, 3))])
+    pos[100:110] = pos[0]  # coincident points
+    old = numba.get_num_threads()
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        for reach in (0.05, 0.08):  # both on the grid path (no octree fallback)
+            from water_tank_sim import cellgrid
+            assert cellgrid.grid_dims(pos.min(0), pos.max(0), reach, len(pos)) is not None
+            start, nbr = neighbor_rows(pos, len(pos), reach)
+            ref_start, ref_nbr = octree.neighbor_csr(pos, 0.0, len(pos), extra=reach)
+            np.testing.assert_array_equal(start, ref_start)
+            np.testing.assert_array_equal(nbr, ref_nbr)
+    finally:
+        numba.set_num_threads(old)

@@ -50,43 +50,13 @@ NO_STOP = np.zeros(1, np.int64)
 
 
 # Neighbour rows (neighbor_rows): the same rows as octree.neighbor_csr(pos, 0.0, n, extra=reach),
-# built for the fluids' equal radii. cellgrid's method (cells of edge >= reach, a stable
-# counting sort, pairs from the half shell of five contiguous runs per particle, a count pass
-# and a fill pass, both parallel and each writing only its own slots) with two differences:
+# built for the fluids' equal radii. cellgrid's method, with its cell index, counting sort and
+# gather (cells of edge >= reach, a stable counting sort, pairs from the half shell of five
+# contiguous runs per particle, a count pass and a fill pass, both parallel and each writing
+# only its own slots), with two differences:
 # the fill pass stores without a branch (the slot is overwritten unless the pair is kept) and
 # keeps only j, and the rows come from two stable scatters instead of a sort of every row
 # (rows_from_half). Same float test as the octree (no fastmath), so the same pair set.
-
-
-@nb.njit(cache=True, parallel=True, error_model='numpy')
-def _cell_keys(p, lo, inv_cs, nx, ny, nz, key):
-    for i in nb.prange(p.shape[0]):
-        cx = min(max(np.int64((p[i, 0] - lo[0]) * inv_cs), 0), nx - 1)
-        cy = min(max(np.int64((p[i, 1] - lo[1]) * inv_cs), 0), ny - 1)
-        cz = min(max(np.int64((p[i, 2] - lo[2]) * inv_cs), 0), nz - 1)
-        key[i] = (cz * ny + cy) * nx + cx
-
-
-@nb.njit(cache=True)
-def _sort_cells(key, ncell, p, cstart, sidx, skey, sp):
-    """Stable counting sort by cell: cstart (ncell + 2,) first slot per cell, sidx the original
-    index of each slot, sp the positions in slot order."""
-    cstart[:] = 0
-    n = key.shape[0]
-    for i in range(n):
-        cstart[key[i] + 1] += 1
-    for k in range(ncell + 1):
-        cstart[k + 1] += cstart[k]
-    fill = cstart[:ncell].copy()
-    for i in range(n):
-        k = key[i]
-        s = fill[k]
-        fill[k] = s + 1
-        sidx[s] = i
-        skey[s] = k
-        sp[s, 0] = p[i, 0]
-        sp[s, 1] = p[i, 1]
-        sp[s, 2] = p[i, 2]
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
@@ -195,12 +165,14 @@ def neighbor_rows(pos, n, reach):
     cs, (nx, ny, nz) = plan
     ncell = nx * ny * nz
     key = np.empty(n, np.int64)
-    _cell_keys(p, lo, 1.0 / cs, nx, ny, nz, key)
+    cellgrid._cell_index(p, lo, 1.0 / cs, nx, ny, nz, key)
     cstart = np.empty(ncell + 2, np.int64)
     sidx = np.empty(n, np.int64)
     skey = np.empty(n, np.int64)
     sp = np.empty((n, 3))
-    _sort_cells(key, ncell, p, cstart, sidx, skey, sp)
+    cellgrid._counting_sort(key, ncell, cstart, sidx)
+    zero = np.zeros(n)  # equal radii: the gather's radius copy is unused here
+    cellgrid._gather_sorted(key, p, zero, sidx, skey, sp, np.empty(n))
     cnt = np.empty(n, np.int64)
     offs = np.zeros(n, np.int64)
     extra = float(reach)
