@@ -26,6 +26,7 @@ COLORMAPS: dict[str, np.ndarray] = {
     'blues': _hex_table('#F7FBFF', '#DEEBF7', '#C6DBEF', '#9ECAE1', '#6BAED6',
                         '#4292C6', '#2171B5', '#08519C', '#08306B'),
 }
+_SLOPES = {k: np.diff(v, axis=0) for k, v in COLORMAPS.items()}
 
 
 def colormap(values: ArrayLike, lo: float, hi: float,
@@ -56,9 +57,16 @@ def colormap(values: ArrayLike, lo: float, hi: float,
     v = np.asarray(values, dtype=np.float64).reshape(-1)
     span = hi - lo
     t = (v - lo) / span if span > 0 else np.zeros_like(v)
-    t = np.nan_to_num(np.clip(t, 0.0, 1.0), nan=0.0)
-    pos = t * (len(table) - 1)
-    i = np.minimum(pos.astype(np.intp), len(table) - 2)
-    frac = (pos - i)[:, None]
-    rgb = table[i] * (1.0 - frac) + table[i + 1] * frac
-    return np.rint(rgb).astype(np.uint8)
+    np.clip(t, 0.0, 1.0, out=t)
+    t[np.isnan(t)] = 0.0
+    t *= len(table) - 1
+    i = t.astype(np.intp)
+    np.minimum(i, len(table) - 2, out=i)
+    t -= i  # the fraction within segment i
+    # The segment's start plus its slope times the fraction: the same colours as blending
+    # its two ends, in two thirds of the (N, 3) temporaries (this ran at every published tick).
+    rgb = _SLOPES[name][i]
+    rgb *= t[:, None]
+    rgb += table[i]
+    np.rint(rgb, out=rgb)
+    return rgb.astype(np.uint8)

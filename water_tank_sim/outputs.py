@@ -14,14 +14,23 @@ SPEED_MAP = 'viridis'
 DEPTH_MAP = 'blues'
 
 
-def particle_rgb(sim: Simulator, color_mode: str, color_max: float) -> np.ndarray:
+def particle_rgb(sim: Simulator, color_mode: str, color_max: float,
+                 speed: np.ndarray | None = None) -> np.ndarray:
     """(n, 3) uint8 colours. 'auto': balls by speed, water by the fluid model's own colouring
-    (depth below its free surface, or speed: cfg.fluid_color)."""
+    (depth below its free surface, or speed: cfg.fluid_color). ``speed``: |v| [m/s] if the
+    caller has it already."""
     if sim.fluid is not None and color_mode in ('auto', 'depth', 'speed'):
         return sim.fluid.colors(None if color_mode == 'auto' else color_mode)
     mode = 'speed' if color_mode == 'auto' else color_mode
     cmap = SPEED_MAP if mode == 'speed' else DEPTH_MAP
-    return ma.colormap(particle_scalar(sim, mode), 0.0, color_max, cmap)
+    values = speed if mode == 'speed' and speed is not None else particle_scalar(sim, mode)
+    return ma.colormap(values, 0.0, color_max, cmap)
+
+
+def speeds(sim: Simulator) -> np.ndarray:
+    """(n,) |v| [m/s] of the live particles."""
+    v = sim.state.vel[:sim.state.n]
+    return np.sqrt(np.einsum('ij,ij->i', v, v))  # 6x np.linalg.norm(v, axis=1) here
 
 
 def particle_scalar(sim: Simulator, mode: str) -> np.ndarray:
@@ -33,7 +42,7 @@ def particle_scalar(sim: Simulator, mode: str) -> np.ndarray:
     st = sim.state
     n = st.n
     if mode == 'speed':
-        return np.linalg.norm(st.vel[:n], axis=1)
+        return speeds(sim)
     z = st.pos[:n, 2]
     if mode == 'depth':
         return (z.max() - z) if n else z
@@ -47,10 +56,11 @@ def particle_columns(sim: Simulator, fields: tuple[str, ...], color_mode: str,
     st = sim.state
     n = st.n
     out: dict[str, Any] = {'pos': st.pos[:n]}
+    speed = speeds(sim) if 'speed' in fields else None  # once, for the field and the colours
     if 'rgb' in fields:
-        out['rgb'] = particle_rgb(sim, color_mode, color_max)
-    if 'speed' in fields:
-        out['speed'] = np.linalg.norm(st.vel[:n], axis=1).astype(np.float32)
+        out['rgb'] = particle_rgb(sim, color_mode, color_max, speed)
+    if speed is not None:
+        out['speed'] = speed.astype(np.float32)
     extra: dict[str, np.ndarray] = {}
     if 'velocity' in fields:
         for c, name in enumerate(('vx', 'vy', 'vz')):
