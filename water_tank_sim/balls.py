@@ -75,8 +75,8 @@ def pair_contacts(pos, vel, radius, inv_mass, pi, pj, e, mu, v_rest, skin, h, ci
     """
     m = 0
     for p in range(pi.shape[0]):
-        i = pi[p]
-        j = pj[p]
+        i = np.uint64(pi[p])  # unsigned: no negative-index wraparound test on every access
+        j = np.uint64(pj[p])
         rs = radius[i] + radius[j] + skin
         if _dist2(pos, i, j) >= rs * rs:
             continue  # beyond the skin: no root, no divide
@@ -153,8 +153,8 @@ def _shock_weights(nz, wi, wj):
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
 def _solve_pair(p, vel, inv_mass, ci, cj, mu, normal, target, lam, shock):
-    i = ci[p]
-    j = cj[p]
+    i = np.uint64(ci[p])  # unsigned: no negative-index wraparound test on every access
+    j = np.uint64(cj[p])
     wi = inv_mass[i]
     wj = inv_mass[j]
     if shock:
@@ -235,8 +235,8 @@ def project_contacts(iterations, m, pos, radius, inv_mass, ci, cj, wall_particle
             project_wall_particle(wall_particles[q], pos, radius, wall_normals, wall_offsets)
         worst = 0.0
         for p in range(m):
-            i = ci[p]
-            j = cj[p]
+            i = np.uint64(ci[p])  # unsigned: no negative-index wraparound test per access
+            j = np.uint64(cj[p])
             rr = radius[i] + radius[j]
             if _dist2(pos, i, j) >= rr * rr:
                 continue  # apart (most candidates): no root, no divide
