@@ -88,31 +88,39 @@ def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o):
     ya = sp[a, 1]
     za = sp[a, 2]
     ra = sr[a]
+    # Unsigned slots and candidates: Numba then skips its negative-index test on every access
+    # (they come from memory, so it cannot prove them >= 0).
+    lo = np.uint64(b0)
+    hi = np.uint64(b1)
     if mode == FILL_SPILL:
         ia = sidx[a]
-        for b in range(b0, b1):
+        q = np.uint64(o)
+        for b in range(lo, hi):
             dx = xa - sp[b, 0]
             dy = ya - sp[b, 1]
             dz = za - sp[b, 2]
             rr = ra + sr[b] + extra
             jb = sidx[b]
-            out_i[o] = min(ia, jb)
-            out_j[o] = max(ia, jb)
-            o += np.int64(dx * dx + dy * dy + dz * dz < rr * rr)
+            out_i[q] = min(ia, jb)
+            out_j[q] = max(ia, jb)
+            q += np.uint64(dx * dx + dy * dy + dz * dz < rr * rr)
+        o = np.int64(q)
     elif mode == FILL:
         ia = sidx[a]
-        for b in range(b0, b1):
+        q = np.uint64(o)
+        for b in range(lo, hi):
             dx = xa - sp[b, 0]
             dy = ya - sp[b, 1]
             dz = za - sp[b, 2]
             rr = ra + sr[b] + extra
             if dx * dx + dy * dy + dz * dz < rr * rr:
                 jb = sidx[b]
-                out_i[o] = min(ia, jb)
-                out_j[o] = max(ia, jb)
-                o += 1
+                out_i[q] = min(ia, jb)
+                out_j[q] = max(ia, jb)
+                q += np.uint64(1)
+        o = np.int64(q)
     else:
-        for b in range(b0, b1):
+        for b in range(lo, hi):
             dx = xa - sp[b, 0]
             dy = ya - sp[b, 1]
             dz = za - sp[b, 2]
