@@ -215,8 +215,8 @@ def sph_density(x, n, mass, start, nbr, normals, offsets, h, rho0, c_f, total_f,
         yi = x[i, 1]
         zi = x[i, 2]
         acc = mass[i] * w0
-        for p in range(start[i], start[i + 1]):
-            j = nbr[p]
+        for p in range(np.uint64(start[i]), np.uint64(start[i + 1])):
+            j = np.uint64(nbr[p])
             dx = xi - x[j, 0]
             dy = yi - x[j, 1]
             dz = zi - x[j, 2]
@@ -249,8 +249,8 @@ def colour_gradient(x, n, mass, rho, start, nbr, normals, offsets, h, c_a, shift
         gx = 0.0
         gy = 0.0
         gz = 0.0
-        for p in range(start[i], start[i + 1]):
-            j = nbr[p]
+        for p in range(np.uint64(start[i]), np.uint64(start[i + 1])):
+            j = np.uint64(nbr[p])
             dx = x[i, 0] - x[j, 0]
             dy = x[i, 1] - x[j, 1]
             dz = x[i, 2] - x[j, 2]

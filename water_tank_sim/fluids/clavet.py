@@ -150,8 +150,8 @@ def clavet_viscosity(x, v, n, start, stop, nbr, h, dt, sigma, beta, record, reac
         if record:
             # Verlet rows, most entries beyond h: skip those (and record the cut rows)
             o = start[i]
-            for p in range(start[i], stop[i]):
-                j = nbr[p]
+            for p in range(np.uint64(start[i]), np.uint64(stop[i])):
+                j = np.uint64(nbr[p])
                 rx = x[j, 0] - xi
                 ry = x[j, 1] - yi
                 rz = x[j, 2] - zi
@@ -173,8 +173,8 @@ def clavet_viscosity(x, v, n, start, stop, nbr, h, dt, sigma, beta, record, reac
         else:
             # cut rows, most entries within h: no branch at all (1.5x faster); an entry at or
             # beyond h gets w = 0, one at r = 0 a zero vector (r is floored at R_FLOOR h)
-            for p in range(start[i], stop[i]):
-                j = nbr[p]
+            for p in range(np.uint64(start[i]), np.uint64(stop[i])):
+                j = np.uint64(nbr[p])
                 rx = x[j, 0] - xi
                 ry = x[j, 1] - yi
                 rz = x[j, 2] - zi
@@ -216,8 +216,8 @@ def clavet_density(x, n, start, stop, nbr, normals, offsets, h, c2, t2, c3, t3, 
         yi = x[i, 1]
         zi = x[i, 2]
         o = start[i]
-        for p in range(start[i], stop[i]):
-            j = nbr[p]
+        for p in range(np.uint64(start[i]), np.uint64(stop[i])):
+            j = np.uint64(nbr[p])
             dx = xi - x[j, 0]
             dy = yi - x[j, 1]
             dz = zi - x[j, 2]
@@ -264,8 +264,8 @@ def clavet_relax(x, n, start, stop, nbr, normals, offsets, h, dt, k, k_near, rho
         ax = 0.0
         ay = 0.0
         az = 0.0
-        for p in range(start[i], stop[i]):
-            j = nbr[p]
+        for p in range(np.uint64(start[i]), np.uint64(stop[i])):
+            j = np.uint64(nbr[p])
             rx = x[j, 0] - xi
             ry = x[j, 1] - yi
             rz = x[j, 2] - zi

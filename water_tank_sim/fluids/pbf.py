@@ -142,8 +142,8 @@ def pbf_lambda(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, inv_
         others = 0.0
         # no branch: both kernels are clamped to 0 at and beyond h, r is floored at R_FLOOR h
         # (spiky's gradient is a zero vector at r = 0)
-        for p in range(start[i], start[i + 1]):
-            j = nbr[p]
+        for p in range(np.uint64(start[i]), np.uint64(start[i + 1])):
+            j = np.uint64(nbr[p])
             dx = xi - x[j, 0]
             dy = yi - x[j, 1]
             dz = zi - x[j, 2]
@@ -205,8 +205,8 @@ def pbf_delta(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, inv_k
         ax = 0.0
         ay = 0.0
         az = 0.0
-        for p in range(start[i], start[i + 1]):
-            j = nbr[p]
+        for p in range(np.uint64(start[i]), np.uint64(start[i + 1])):
+            j = np.uint64(nbr[p])
             dx = xi - x[j, 0]
             dy = yi - x[j, 1]
             dz = zi - x[j, 2]
@@ -257,8 +257,8 @@ def xsph(x, v, n, mass, rho, start, nbr, normals, offsets, tank_pos, tank_vel, o
         vxi = v[i, 0]
         vyi = v[i, 1]
         vzi = v[i, 2]
-        for p in range(start[i], start[i + 1]):
-            j = nbr[p]
+        for p in range(np.uint64(start[i]), np.uint64(start[i + 1])):
+            j = np.uint64(nbr[p])
             dx = xi - x[j, 0]
             dy = yi - x[j, 1]
             dz = zi - x[j, 2]
