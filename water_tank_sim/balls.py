@@ -288,8 +288,10 @@ def height_order(pos, pi, pj, layer):
         return order
     zlo = np.inf
     zhi = -np.inf
+    zs = np.empty(m)
     for p in range(m):
-        z = min(pos[pi[p], 2], pos[pj[p], 2])
+        z = min(pos[np.uint64(pi[p]), 2], pos[np.uint64(pj[p]), 2])
+        zs[p] = z
         zlo = min(zlo, z)
         zhi = max(zhi, z)
     nb_ = int((zhi - zlo) / layer) + 1
@@ -299,8 +301,7 @@ def height_order(pos, pi, pj, layer):
     count = np.zeros(nb_ + 1, np.int64)
     bucket = np.empty(m, np.int64)
     for p in range(m):
-        z = min(pos[pi[p], 2], pos[pj[p], 2])
-        b = min(int((z - zlo) * inv), nb_ - 1)
+        b = min(int((zs[p] - zlo) * inv), nb_ - 1)
         bucket[p] = b
         count[b + 1] += 1
     for b in range(nb_):
