@@ -87,16 +87,20 @@ def _half_shell(sp, sidx, skey, cstart, nx, ny, nz, reach2, fill, offs, cnt, hj)
                 row = (rz * ny + ry) * nx
                 b0 = cstart[row + x0]
                 b1 = cstart[row + x1 + 1]
+            # unsigned candidates and slots: no negative-index test per access
             if fill:
-                for b in range(b0, b1):
+                q = np.uint64(o)
+                qend = np.uint64(end)
+                for b in range(np.uint64(b0), np.uint64(b1)):
                     dx = xa - sp[b, 0]
                     dy = ya - sp[b, 1]
                     dz = za - sp[b, 2]
-                    if o < end:  # true until a's last pair: predicted
-                        hj[o] = sidx[b]
-                    o += np.int64(dx * dx + dy * dy + dz * dz < reach2)
+                    if q < qend:  # true until a's last pair: predicted
+                        hj[q] = sidx[b]
+                    q += np.uint64(dx * dx + dy * dy + dz * dz < reach2)
+                o = np.int64(q)
             else:
-                for b in range(b0, b1):
+                for b in range(np.uint64(b0), np.uint64(b1)):
                     dx = xa - sp[b, 0]
                     dy = ya - sp[b, 1]
                     dz = za - sp[b, 2]
