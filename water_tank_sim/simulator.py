@@ -32,9 +32,9 @@ PROJECTION_MAX_SWEEPS = 64
 # skin's pairs stay candidates (projected, re-classified every substep) but not constraints.
 SPECULATIVE_SPEED = 2.0
 # From this many balls the substeps work on copies of the particles gathered in cell order
-# (re-ordered at every neighbour rebuild, scattered back to the state's rows after each tick):
-# the sweeps then walk memory forwards instead of jumping between spawn-order rows, which is
-# what made a step cost 6x more per particle at 1M than at 10k. Smaller scenes fit in cache and
+# (re-ordered at a neighbour rebuild, see REORDER_EVERY, and scattered back to the state's rows
+# after each tick): the sweeps then walk memory forwards instead of jumping between spawn-order
+# rows (0.64-0.75x the tick at 1M). Smaller scenes fit in cache (no gain measured at 20k) and
 # keep working on the state itself.
 REORDER_MIN = 50_000
 # Re-order at one neighbour rebuild in this many: a landing block rebuilds every substep, and
