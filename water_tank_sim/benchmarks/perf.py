@@ -211,9 +211,11 @@ def bench_bandwidth(n: int = 20_000_000, repeat: int = 5) -> float:
     return 3 * 8 * n / t
 
 
-def bench_node_overhead(sizes: list[int], repeat: int) -> list[dict]:
+def bench_node_overhead(sizes: list[int], repeat: int, run_ticks: int = 30) -> list[dict]:
     """Cloud build + CDR serialisation vs the tick, and the real-time factor at 60 Hz (balls
-    landing and resting; threads as the node picks them)."""
+    landing and resting; threads as the node picks them): from the best tick, and from the
+    median of ``run_ticks`` ticks in a row (the landing block settling meanwhile), which is
+    what a node holding 60 Hz has to meet."""
     import msg_adapters as ma
     from rclpy.serialization import serialize_message
 
@@ -232,10 +234,18 @@ def bench_node_overhead(sizes: list[int], repeat: int) -> list[dict]:
                 msg = outputs.particle_cloud(types, h, sim, ('rgb', 'speed'), 'auto', 2.0)
                 return serialize_message(msg)
             t_pack, data = _best(pack, repeat)
+            ticks = []
+            for _ in range(run_ticks):
+                t0 = time.perf_counter()
+                sim.step()
+                ticks.append(time.perf_counter() - t0)
+            t_med = float(np.median(ticks))
             rows.append({'n': sim.state.n, 'state': state, 'tick_s': t_tick, 'cloud_s': t_pack,
                          'cloud_bytes': len(data),
                          'cloud_fraction': t_pack / (t_tick + t_pack),
-                         'rtf_60hz': (1 / 60) / (t_tick + t_pack)})
+                         'rtf_60hz': (1 / 60) / (t_tick + t_pack),
+                         'tick_median_s': t_med,
+                         'rtf_60hz_median': (1 / 60) / (t_med + t_pack)})
     return rows
 
 
@@ -335,10 +345,11 @@ def main(argv: list[str] | None = None) -> int:
     print(_table(steps, ['model', 'state', 'n', 'threads', 'substeps', 'tick_s', 'step_s',
                          'step_over_ckdtree', 'us_per_particle_substep', 'tick_over_floor']
                  + stage_cols))
-    node = bench_node_overhead([2000] if args.quick else [10_000, 20_000, 100_000], repeat)
+    node = bench_node_overhead([2000] if args.quick else [10_000, 20_000, 100_000], repeat,
+                               3 if args.quick else 30)
     print('\n## Node overhead (cloud build + CDR serialisation; balls)\n')
     print(_table(node, ['n', 'state', 'tick_s', 'cloud_s', 'cloud_bytes', 'cloud_fraction',
-                        'rtf_60hz']))
+                        'rtf_60hz', 'tick_median_s', 'rtf_60hz_median']))
     start = {} if args.no_startup else bench_startup()
     if start:
         print(f'\n## Start-up to the first cloud: cold {start["cold_s"]:.1f} s, '
@@ -362,7 +373,8 @@ def main(argv: list[str] | None = None) -> int:
             + '\n\n### Stages of one tick [s]\n\n'
             + _table(steps, ['model', 'state', 'n', 'threads'] + stage_cols)
             + '\n\n### Node overhead\n\n'
-            + _table(node, ['n', 'state', 'tick_s', 'cloud_s', 'cloud_fraction', 'rtf_60hz'])
+            + _table(node, ['n', 'state', 'tick_s', 'cloud_s', 'cloud_fraction', 'rtf_60hz',
+                            'tick_median_s', 'rtf_60hz_median'])
             + (f'\n\nStart-up to first cloud: cold {start["cold_s"]:.1f} s, warm '
                f'{start["warm_s"]:.1f} s\n' if start else '\n'))
     return 0 if ok else 1
