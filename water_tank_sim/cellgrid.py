@@ -14,9 +14,9 @@
 # (-1, +1), (0, +1), (+1, +1) (one contiguous run each). Five runs, ~half the 27-cell
 # candidates, every candidate read from memory that the sort made contiguous.
 #
-# Output: a count pass sizes each particle's run of pairs, a fill pass writes them (both
-# parallel over particles, each writing only its own slots: the result does not depend on the
-# thread count). The candidate test is the brute force's float expression, so the pair set is
+# Output: a count pass sizes each particle's run of pairs (parallel over particles), a fill
+# pass writes them (parallel over chunks of sorted particles, each chunk writing only its own
+# slots): the result does not depend on the thread count. The candidate test is the brute force's float expression, so the pair set is
 # identical to it. Order: the grid's (deterministic) order, or sorted by (i, j) on request.
 from __future__ import annotations
 
@@ -62,14 +62,17 @@ def _counting_sort(key, ncell, cstart, sidx):
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
 def _gather_sorted(key, p, r, sidx, skey, sp, sr):
-    """Contiguous copies of the keys, positions and radii in sorted order."""
+    """Contiguous copies of the keys, positions and radii in sorted order (no radii when r is
+    empty: equal-radius callers)."""
+    radii = r.shape[0] > 0
     for s in nb.prange(sidx.shape[0]):
         i = sidx[s]
         skey[s] = key[i]
         sp[s, 0] = p[i, 0]
         sp[s, 1] = p[i, 1]
         sp[s, 2] = p[i, 2]
-        sr[s] = r[i]
+        if radii:
+            sr[s] = r[i]
 
 
 COUNT, FILL, FILL_SPILL = 0, 1, 2  # _run modes

@@ -175,8 +175,8 @@ def neighbor_rows(pos, n, reach):
     skey = np.empty(n, np.int64)
     sp = np.empty((n, 3))
     cellgrid._counting_sort(key, ncell, cstart, sidx)
-    zero = np.zeros(n)  # equal radii: the gather's radius copy is unused here
-    cellgrid._gather_sorted(key, p, zero, sidx, skey, sp, np.empty(n))
+    none = np.empty(0)  # equal radii: no radius copy
+    cellgrid._gather_sorted(key, p, none, sidx, skey, sp, none)
     cnt = np.empty(n, np.int64)
     offs = np.zeros(n, np.int64)
     extra = float(reach)
