@@ -28,6 +28,10 @@ import numpy as np
 
 from .walls import project_wall_particle, solve_wall_particle
 
+# Fused multiply-adds only (no reassociation, no NaN/inf assumptions): shorter dependency
+# chains in the serial sweeps; results stay deterministic on a machine.
+FMA = {'contract'}
+
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
 def _pair_normal(pos, i, j):
@@ -51,7 +55,7 @@ def _dist2(pos, i, j):
     return dx * dx + dy * dy + dz * dz
 
 
-@nb.njit(cache=True, error_model='numpy')
+@nb.njit(cache=True, error_model='numpy', fastmath=FMA)
 def pair_contacts(pos, vel, radius, inv_mass, pi, pj, e, mu, v_rest, skin, h, ci, cj, normal,
                   target, lam, v_spec):
     """Classify candidate pairs after the drift, apply impact shifts, compact the contacts.
@@ -77,9 +81,19 @@ def pair_contacts(pos, vel, radius, inv_mass, pi, pj, e, mu, v_rest, skin, h, ci
     for p in range(pi.shape[0]):
         i = np.uint64(pi[p])  # unsigned: no negative-index wraparound test on every access
         j = np.uint64(pj[p])
-        rs = radius[i] + radius[j] + skin
-        if _dist2(pos, i, j) >= rs * rs:
+        rr = radius[i] + radius[j]
+        rs = rr + skin
+        d2 = _dist2(pos, i, j)
+        if d2 >= rs * rs:
             continue  # beyond the skin: no root, no divide
+        # Nor for a pair that cannot be a contact at any approach speed: (v_spec - vn) h
+        # is below (v_spec + |dv|_1) h, so a gap beyond that is neither a contact nor an
+        # impact (the side neighbours of a resting lattice, 0.76x for the whole pass).
+        dv1 = (abs(vel[j, 0] - vel[i, 0]) + abs(vel[j, 1] - vel[i, 1])
+               + abs(vel[j, 2] - vel[i, 2]))
+        rc = rr + (v_spec + dv1) * h
+        if d2 > rc * rc:
+            continue
         nx, ny, nz, d = _pair_normal(pos, i, j)
         gap = d - radius[i] - radius[j]
         if gap >= skin:
@@ -193,7 +207,7 @@ def _solve_pair(p, vel, inv_mass, ci, cj, mu, normal, target, lam, shock):
             vel[j, 2] -= jt * wj * tz
 
 
-@nb.njit(cache=True, error_model='numpy')
+@nb.njit(cache=True, error_model='numpy', fastmath=FMA)
 def solve_contacts(iterations, m, vel, pos, inv_mass, ci, cj, mu, normal, target, lam,
                    wall_particles, wall_normals, tank_pos, tank_vel, omega, wall_target,
                    wall_lam, shock):
@@ -216,7 +230,7 @@ def solve_contacts(iterations, m, vel, pos, inv_mass, ci, cj, mu, normal, target
             _solve_pair(p, vel, inv_mass, ci, cj, mu, normal, target, lam, sh)
 
 
-@nb.njit(cache=True, error_model='numpy')
+@nb.njit(cache=True, error_model='numpy', fastmath=FMA)
 def project_contacts(iterations, m, pos, radius, inv_mass, ci, cj, wall_particles,
                      wall_normals, wall_offsets, tol, shock):
     """Remove the contacts' overlap by mass-weighted position moves (split impulse).
