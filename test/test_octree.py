@@ -293,3 +293,31 @@ def test_grid_used_for_uniform_radii(monkeypatch):
     radius[:3] = 0.2
     pairs(pos, radius, 3000)
     assert used_uniform and not calls
+
+
+def test_grid_slot_blocks_overflow_in_a_clump(monkeypatch, search_path):
+    """Equal radii in a uniform cloud with a tight clump: the clump's particles find far more
+    pairs than the slot block the grid sizes from a sample of the cloud, so they take the
+    re-search path; the pairs still equal the brute force, on 1 thread or all, and the
+    per-candidate radius is the same (r + r) + extra as the brute force's."""
+    rng = np.random.default_rng(21)
+    n = 4000
+    pos = rng.random((n, 3))
+    pos[:200] = 0.5 + 0.004 * rng.random((200, 3))  # every clump pair is a pair
+    radius = np.full(n, 0.02)  # dense enough for the grid (about one pair per particle)
+    overflowed = []
+    real = octree.cellgrid._compact
+    monkeypatch.setattr(octree.cellgrid, '_compact', lambda *a: overflowed.append(
+        int((a[11] >= a[9]).sum())) or real(*a))
+    found = _check(pos, radius, n, extra=0.001)
+    assert (search_path == 'tree') or min(overflowed) >= 150
+    assert found > 200 * 199 // 2
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        single = pairs(pos, radius, n, extra=0.001, sort=False)
+    finally:
+        numba.set_num_threads(threads)
+    got = pairs(pos, radius, n, extra=0.001, sort=False)
+    np.testing.assert_array_equal(got[0], single[0])
+    np.testing.assert_array_equal(got[1], single[1])

@@ -6,7 +6,8 @@
 # multi-level machinery: cells of edge cs >= 2 r_max + extra over the points' bounding box,
 # cell index k = (cz * ny + cy) * nx + cx (x fastest), a counting sort of the particles by k
 # (stable: ties keep the index order, so the result is deterministic) into contiguous copies of
-# positions and radii, and a dense table of each cell's first sorted particle.
+# positions (and radii, unless all are equal), and a dense table of each cell's first sorted
+# particle.
 #
 # Pairs are found once each, from the lower end of a half shell: sorted particle a tests the
 # later particles of its own cell and of the cell at +x (one contiguous run, because x is the
@@ -14,10 +15,16 @@
 # (-1, +1), (0, +1), (+1, +1) (one contiguous run each). Five runs, ~half the 27-cell
 # candidates, every candidate read from memory that the sort made contiguous.
 #
-# Output: a count pass sizes each particle's run of pairs (parallel over particles), a fill
-# pass writes them (parallel over chunks of sorted particles, each chunk writing only its own
-# slots): the result does not depend on the thread count. The candidate test is the brute force's float expression, so the pair set is
-# identical to it. Order: the grid's (deterministic) order, or sorted by (i, j) on request.
+# Output: one parallel pass tests each candidate once and writes the sorted slots of a's
+# partners into a block of k slots of its own (k = twice the mean pairs of a deterministic
+# sample, plus 8); a prefix sum of the counts places them, and a parallel compaction writes
+# (i, j) with original indices. A particle with k or more pairs (a clump) overflowed its
+# block and is searched again straight into its place. No slot is written by two threads,
+# so the result does not depend on the thread count; it is the same set, in the same order,
+# as a count pass followed by a fill pass (0.77-0.82x of that at 100k-1M). With equal radii no
+# radius is loaded per candidate. The candidate test is the brute force's float expression,
+# so the pair set is identical to it. Order: the grid's (deterministic) order, or sorted by
+# (i, j) on request.
 from __future__ import annotations
 
 import numba as nb
@@ -75,37 +82,37 @@ def _gather_sorted(key, p, r, sidx, skey, sp, sr):
             sr[s] = r[i]
 
 
-COUNT, FILL, FILL_SPILL = 0, 1, 2  # _run modes
+COUNT, FILL, SLOTS = 0, 1, 2  # _run modes
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o):
+def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o, cap):
     """Test sorted particle a against sorted slots [b0, b1); count or write its pairs.
 
     COUNT vectorises (a sum of comparisons). FILL stores each hit (a conditional store: a
-    mispredicted branch for about one candidate in six). FILL_SPILL stores every candidate
-    and advances the slot only on a hit, so the last store may spill one slot past a's
-    pairs: the caller only uses it where that slot belongs to a later particle of the same
-    thread's chunk, which then overwrites it (18 % faster than FILL at 100k)."""
+    mispredicted branch for about one candidate in six). SLOTS stores every candidate's
+    sorted slot into out_j[min(o, cap)] and advances o on a hit, branch-free: a's own block
+    of slots, complete while fewer hits than the block holds (the caller checks)."""
     xa = sp[a, 0]
     ya = sp[a, 1]
     za = sp[a, 2]
-    ra = sr[a]
+    # Equal radii (sr empty): extra is then the whole (r + r) + extra, as the caller computed
+    # it, and no radius is loaded per candidate.
+    radii = sr.shape[0] > 0
+    ra = sr[a] if radii else 0.0
     # Unsigned slots and candidates: Numba then skips its negative-index test on every access
     # (they come from memory, so it cannot prove them >= 0).
     lo = np.uint64(b0)
     hi = np.uint64(b1)
-    if mode == FILL_SPILL:
-        ia = sidx[a]
+    if mode == SLOTS:
         q = np.uint64(o)
+        c = np.uint64(cap)
         for b in range(lo, hi):
             dx = xa - sp[b, 0]
             dy = ya - sp[b, 1]
             dz = za - sp[b, 2]
-            rr = ra + sr[b] + extra
-            jb = sidx[b]
-            out_i[q] = min(ia, jb)
-            out_j[q] = max(ia, jb)
+            rr = ra + sr[b] + extra if radii else extra
+            out_j[min(q, c)] = b  # the sorted slot: _compact looks up the index of hits only
             q += np.uint64(dx * dx + dy * dy + dz * dz < rr * rr)
         o = np.int64(q)
     elif mode == FILL:
@@ -115,7 +122,7 @@ def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o):
             dx = xa - sp[b, 0]
             dy = ya - sp[b, 1]
             dz = za - sp[b, 2]
-            rr = ra + sr[b] + extra
+            rr = ra + sr[b] + extra if radii else extra
             if dx * dx + dy * dy + dz * dz < rr * rr:
                 jb = sidx[b]
                 out_i[q] = min(ia, jb)
@@ -127,13 +134,13 @@ def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o):
             dx = xa - sp[b, 0]
             dy = ya - sp[b, 1]
             dz = za - sp[b, 2]
-            rr = ra + sr[b] + extra
+            rr = ra + sr[b] + extra if radii else extra
             o += np.int64(dx * dx + dy * dy + dz * dz < rr * rr)
     return o
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, mode, out_i, out_j, o):
+def _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, mode, out_i, out_j, o, cap=0):
     """The five half-shell runs of sorted particle a; returns o + the pairs found."""
     k = skey[a]
     cx = k % nx
@@ -141,7 +148,7 @@ def _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, mode, out_i, out_j,
     cz = k // (nx * ny)
     # Own cell (later particles) and the +x cell: one run.
     hi = cstart[k + 2] if cx + 1 < nx else cstart[k + 1]
-    o = _run(a, a + 1, hi, sp, sr, extra, mode, sidx, out_i, out_j, o)
+    o = _run(a, a + 1, hi, sp, sr, extra, mode, sidx, out_i, out_j, o, cap)
     x0 = max(cx - 1, 0)
     x1 = min(cx + 1, nx - 1)
     for row in range(4):
@@ -157,39 +164,51 @@ def _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, mode, out_i, out_j,
             continue
         base = (rz * ny + ry) * nx
         o = _run(a, cstart[base + x0], cstart[base + x1 + 1], sp, sr, extra, mode, sidx,
-                 out_i, out_j, o)
+                 out_i, out_j, o, cap)
     return o
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def _count_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, cnt):
-    """cnt[a] = pairs found from sorted particle a (its half shell)."""
+def _fill_slots(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt):
+    """One pass that tests and writes: the sorted slots of a's partners into its block
+    buf[a k : (a + 1) k] (SLOTS), cnt[a] = its pairs; a block with cnt[a] >= k is incomplete
+    (see _compact)."""
     none = np.empty(0, np.int64)
     for a in nb.prange(sp.shape[0]):
-        cnt[a] = _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, COUNT, none, none,
-                        0)
+        o = a * k
+        cnt[a] = _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, SLOTS, none, buf,
+                        o, o + k - 1) - o
 
 
-FILL_CHUNK = 1024  # sorted particles per fill task
+@nb.njit(cache=True, error_model='numpy')
+def _sample_count(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, stride):
+    """Mean pairs per sorted particle over every stride-th one (a deterministic sample)."""
+    none = np.empty(0, np.int64)
+    total = 0
+    m = 0
+    for a in range(0, sp.shape[0], stride):
+        total += _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, COUNT, none, none, 0)
+        m += 1
+    return total / max(m, 1)
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def _fill_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, offs, cnt, out_i, out_j):
-    """Write a's pairs (i < j, original indices) from slot offs[a] on.
-
-    Chunks of FILL_CHUNK sorted particles run in parallel, each in order; a particle whose
-    spill slot is still inside its chunk's pairs stores branch-free (FILL_SPILL), the others
-    (the chunk's last with pairs) store only hits: no slot is written by two threads, and the
-    result is the same for any thread count."""
-    n = sp.shape[0]
-    for c in nb.prange((n + FILL_CHUNK - 1) // FILL_CHUNK):
-        a0 = c * FILL_CHUNK
-        a1 = min(n, a0 + FILL_CHUNK)
-        end = offs[a1 - 1] + cnt[a1 - 1]  # the first slot after this chunk's pairs
-        for a in range(a0, a1):
-            mode = FILL_SPILL if offs[a] + cnt[a] < end else FILL
-            _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, mode, out_i, out_j,
-                   offs[a])
+def _compact(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt, offs, out_i,
+             out_j):
+    """Pairs (i < j, original indices) from the slot blocks into slots offs[a] on; a block
+    that overflowed is searched again and written directly (FILL): same pairs, same order."""
+    for a in nb.prange(sp.shape[0]):
+        c = cnt[a]
+        o = offs[a]
+        if c >= k:
+            _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, FILL, out_i, out_j, o)
+            continue
+        ia = sidx[a]
+        b0 = a * k
+        for s in range(c):
+            jb = sidx[buf[b0 + s]]
+            out_i[o + s] = min(ia, jb)
+            out_j[o + s] = max(ia, jb)
 
 
 @nb.njit(cache=True)
@@ -264,9 +283,10 @@ def grid_dims(plo, phi, diameter, n):
     return cs, (int(dims[0]), int(dims[1]), int(dims[2]))
 
 
-def grid_pairs(p, r, extra, plo, cs, dims, sort=True):
+def grid_pairs(p, r, extra, plo, cs, dims, r_equal=-1.0, sort=True):
     """Unique pairs i < j with |p_i - p_j| < r_i + r_j + extra on a grid of edge cs >= the
-    largest search diameter (validated inputs: contiguous (n, 3), (n,) float64).
+    largest search diameter (validated inputs: contiguous (n, 3), (n,) float64). ``r_equal``
+    >= 0: every radius is this one (the candidate test then loads no radii).
 
     Returns:
         (pi, pj) int64, sorted by (i, j) when ``sort``, else in the grid's deterministic order.
@@ -279,18 +299,27 @@ def grid_pairs(p, r, extra, plo, cs, dims, sort=True):
     cstart = np.empty(ncell + 2, np.int64)
     sidx = np.empty(n, np.int64)
     sp = np.empty((n, 3), np.float64)
-    sr = np.empty(n, np.float64)
     skey = np.empty(n, np.int64)
     _counting_sort(key, ncell, cstart, sidx)
-    _gather_sorted(key, p, r, sidx, skey, sp, sr)
+    if r_equal >= 0.0:
+        sr = np.empty(0, np.float64)
+        extra = (r_equal + r_equal) + extra  # the brute force's (r_i + r_j) + extra
+    else:
+        sr = np.empty(n, np.float64)
+    _gather_sorted(key, p, r if sr.shape[0] else sr, sidx, skey, sp, sr)
+    # Test each candidate once: a's partners go to a block of k slots (k from a sample:
+    # twice the mean plus 8, so blocks rarely overflow; those are searched again).
+    mean = _sample_count(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, max(1, n // 1024))
+    k = int(2.0 * mean) + 8
+    buf = np.empty(n * k, np.int32)
     cnt = np.empty(n, np.int64)
-    _count_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, cnt)
+    _fill_slots(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt)
     offs = np.zeros(n, np.int64)  # exclusive prefix sum: the first slot of a's pairs
     np.cumsum(cnt[:-1], out=offs[1:])
     total = int(offs[-1] + cnt[-1])
     pi = np.empty(total, np.int64)
     pj = np.empty(total, np.int64)
-    _fill_pairs(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, offs, cnt, pi, pj)
+    _compact(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt, offs, pi, pj)
     if not sort:
         return pi, pj
     si = np.empty(total, np.int64)
@@ -299,10 +328,10 @@ def grid_pairs(p, r, extra, plo, cs, dims, sort=True):
     return si, sj
 
 
-def grid_csr(p, r, extra, plo, cs, dims):
+def grid_csr(p, r, extra, plo, cs, dims, r_equal=-1.0):
     """Neighbour rows (CSR, each row ascending) from the grid's pairs."""
     n = p.shape[0]
-    pi, pj = grid_pairs(p, r, extra, plo, cs, dims, sort=False)
+    pi, pj = grid_pairs(p, r, extra, plo, cs, dims, r_equal, sort=False)
     start = np.empty(n + 1, np.int64)
     nbr = np.empty(2 * len(pi), np.int64)
     _csr_from_pairs(pi, pj, n, start, nbr)

@@ -576,8 +576,9 @@ def _build(p, r, n, extra, lo, scale, rmin):
 
 
 def _grid_plan(n, extra, lo, top, rmin, rmax):
-    """The uniform grid's (cs, dims) when the radii are near-uniform and the box is not too
-    sparse for a dense cell table; else None (the multi-level octree)."""
+    """The uniform grid's (lo, cs, dims, r_equal) when the radii are near-uniform and the box
+    is not too sparse for a dense cell table; else None (the multi-level octree). r_equal is
+    the common radius when all are equal, else -1."""
     if n < 2 or not GRID:
         return None
     dmin = 2.0 * rmin + extra
@@ -585,7 +586,7 @@ def _grid_plan(n, extra, lo, top, rmin, rmax):
     if not dmax <= cellgrid.GRID_RADIUS_RATIO * dmin:
         return None
     plan = cellgrid.grid_dims(lo, top, dmax, n)
-    return None if plan is None else (lo, *plan)
+    return None if plan is None else (lo, *plan, rmin if rmin == rmax else -1.0)
 
 
 def _csr(pos, radius, n, extra, lo, hi, upper):
