@@ -100,6 +100,29 @@ def _lower_bound(keys, a, b, v):
 def _scan(p, r):
     """One pass over the live inputs: (first bad position row or -1, first bad radius or -1,
     lo (3,), hi (3,), min radius, max radius)."""
+    # Fast path: bounds in registers and no branch per value; a non-finite value turns the
+    # sum of v * 0 into NaN (a negative radius shows in rmin), and only then does the slow
+    # loop below look for the first bad row.
+    x0 = y0 = z0 = rmin = np.inf
+    x1 = y1 = z1 = -np.inf
+    rmax = 0.0
+    acc = 0.0
+    for i in range(p.shape[0]):
+        x = p[i, 0]
+        y = p[i, 1]
+        z = p[i, 2]
+        v = r[i]
+        acc += (x + y + z + v) * 0.0
+        x0 = min(x0, x)
+        x1 = max(x1, x)
+        y0 = min(y0, y)
+        y1 = max(y1, y)
+        z0 = min(z0, z)
+        z1 = max(z1, z)
+        rmin = min(rmin, v)
+        rmax = max(rmax, v)
+    if acc == 0.0 and not rmin < 0.0:
+        return -1, -1, np.array([x0, y0, z0]), np.array([x1, y1, z1]), rmin, rmax
     bad_p = -1
     bad_r = -1
     lo = np.full(3, np.inf)
