@@ -34,6 +34,16 @@ def _check(pos, radius, n, extra=0.0, **box):
     return bi.size
 
 
+def _on_one_thread(fn, *args, **kwargs):
+    """fn(*args, **kwargs) with Numba limited to one thread (restored afterwards)."""
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        return fn(*args, **kwargs)
+    finally:
+        numba.set_num_threads(threads)
+
+
 def _blobs(rng, n, nblob=5, sigma=0.02):
     """Gaussian blobs in the unit cube."""
     centres = rng.random((nblob, 3))
@@ -243,12 +253,7 @@ def test_deterministic_across_calls_and_threads():
     radius = np.exp(rng.uniform(np.log(1e-3), np.log(2e-2), 20_000))
     first = neighbor_csr(pos, radius, 20_000, extra=1e-3)
     second = neighbor_csr(pos.copy(), radius.copy(), 20_000, extra=1e-3)
-    threads = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        single = neighbor_csr(pos, radius, 20_000, extra=1e-3)
-    finally:
-        numba.set_num_threads(threads)
+    single = _on_one_thread(neighbor_csr, pos, radius, 20_000, extra=1e-3)
     for other in (second, single):
         np.testing.assert_array_equal(first[0], other[0])
         np.testing.assert_array_equal(first[1], other[1])
@@ -268,12 +273,7 @@ def test_unsorted_pairs_same_set_and_deterministic(search_path):
     np.testing.assert_array_equal(got[0][order], ref[0])
     np.testing.assert_array_equal(got[1][order], ref[1])
     assert np.all(got[0] < got[1])
-    threads = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        single = pairs(pos, radius, n, extra=0.001, sort=False)
-    finally:
-        numba.set_num_threads(threads)
+    single = _on_one_thread(pairs, pos, radius, n, extra=0.001, sort=False)
     np.testing.assert_array_equal(got[0], single[0])
     np.testing.assert_array_equal(got[1], single[1])
 
@@ -312,12 +312,7 @@ def test_grid_slot_blocks_overflow_in_a_clump(monkeypatch, search_path):
     found = _check(pos, radius, n, extra=0.001)
     assert (search_path == 'tree') or min(overflowed) >= 150
     assert found > 200 * 199 // 2
-    threads = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        single = pairs(pos, radius, n, extra=0.001, sort=False)
-    finally:
-        numba.set_num_threads(threads)
+    single = _on_one_thread(pairs, pos, radius, n, extra=0.001, sort=False)
     got = pairs(pos, radius, n, extra=0.001, sort=False)
     np.testing.assert_array_equal(got[0], single[0])
     np.testing.assert_array_equal(got[1], single[1])
