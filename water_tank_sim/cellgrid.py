@@ -168,16 +168,47 @@ def _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, mode, out_i, out_j,
     return o
 
 
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _row_run(cstart, nx, ny, nz, x0, x1, ry, rz):
+    """Sorted slots [lo, hi) of the cells x0..x1 of row (ry, rz); empty outside the grid."""
+    if ry < 0 or ry >= ny or rz >= nz:
+        return 0, 0
+    base = (rz * ny + ry) * nx
+    return cstart[base + x0], cstart[base + x1 + 1]
+
+
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def _fill_slots(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt):
+def _fill_slots(sp, sr, sidx, cstart, nx, ny, nz, extra, k, buf, cnt):
     """One pass that tests and writes: the sorted slots of a's partners into its block
     buf[a k : (a + 1) k] (SLOTS), cnt[a] = its pairs; a block with cnt[a] >= k is incomplete
-    (see _compact)."""
+    (see _compact). The half shell of _shell, walked by rows of cells (parallel over rows):
+    a cell's runs are found once for all its particles, and no cell index is divided."""
     none = np.empty(0, np.int64)
-    for a in nb.prange(sp.shape[0]):
-        o = a * k
-        cnt[a] = _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, SLOTS, none, buf,
-                        o, o + k - 1) - o
+    for row in nb.prange(ny * nz):
+        cz = row // ny
+        cy = row - cz * ny
+        for cx in range(nx):
+            kc = row * nx + cx
+            a0 = cstart[kc]
+            a1 = cstart[kc + 1]
+            if a0 == a1:
+                continue
+            hi = cstart[kc + 2] if cx + 1 < nx else a1  # own cell and the +x cell
+            x0 = max(cx - 1, 0)
+            x1 = min(cx + 1, nx - 1)
+            l0, h0 = _row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz)
+            l1, h1 = _row_run(cstart, nx, ny, nz, x0, x1, cy - 1, cz + 1)
+            l2, h2 = _row_run(cstart, nx, ny, nz, x0, x1, cy, cz + 1)
+            l3, h3 = _row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz + 1)
+            for a in range(a0, a1):
+                o0 = a * k
+                c = o0 + k - 1
+                o = _run(a, a + 1, hi, sp, sr, extra, SLOTS, sidx, none, buf, o0, c)
+                o = _run(a, l0, h0, sp, sr, extra, SLOTS, sidx, none, buf, o, c)
+                o = _run(a, l1, h1, sp, sr, extra, SLOTS, sidx, none, buf, o, c)
+                o = _run(a, l2, h2, sp, sr, extra, SLOTS, sidx, none, buf, o, c)
+                o = _run(a, l3, h3, sp, sr, extra, SLOTS, sidx, none, buf, o, c)
+                cnt[a] = o - o0
 
 
 @nb.njit(cache=True, error_model='numpy')
@@ -313,7 +344,7 @@ def grid_pairs(p, r, extra, plo, cs, dims, r_equal=-1.0, sort=True):
     k = int(2.0 * mean) + 8
     buf = np.empty(n * k, np.int32)
     cnt = np.empty(n, np.int64)
-    _fill_slots(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt)
+    _fill_slots(sp, sr, sidx, cstart, nx, ny, nz, extra, k, buf, cnt)
     offs = np.zeros(n, np.int64)  # exclusive prefix sum: the first slot of a's pairs
     np.cumsum(cnt[:-1], out=offs[1:])
     total = int(offs[-1] + cnt[-1])
