@@ -82,7 +82,7 @@ def _gather_sorted(key, p, r, sidx, skey, sp, sr):
             sr[s] = r[i]
 
 
-COUNT, FILL, SLOTS = 0, 1, 2  # _run modes
+COUNT, FILL, SLOTS, HALF = 0, 1, 2, 3  # _run modes
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
@@ -114,6 +114,17 @@ def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o, cap):
             rr = ra + sr[b] + extra if radii else extra
             out_j[min(q, c)] = b  # the sorted slot: _compact looks up the index of hits only
             q += np.uint64(dx * dx + dy * dy + dz * dz < rr * rr)
+        o = np.int64(q)
+    elif mode == HALF:  # FILL without i: out_j gets the partners' indices
+        q = np.uint64(o)
+        for b in range(lo, hi):
+            dx = xa - sp[b, 0]
+            dy = ya - sp[b, 1]
+            dz = za - sp[b, 2]
+            rr = ra + sr[b] + extra if radii else extra
+            if dx * dx + dy * dy + dz * dz < rr * rr:
+                out_j[q] = sidx[b]
+                q += np.uint64(1)
         o = np.int64(q)
     elif mode == FILL:
         ia = sidx[a]
@@ -224,22 +235,28 @@ def _sample_count(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, stride):
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def _compact(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt, offs, out_i,
+def _compact(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt, offs, half, out_i,
              out_j):
     """Pairs (i < j, original indices) from the slot blocks into slots offs[a] on; a block
-    that overflowed is searched again and written directly (FILL): same pairs, same order."""
+    that overflowed is searched again and written directly (FILL): same pairs, same order.
+    With ``half``, out_j gets only a's partners (the rows of a's half shell; out_i unused)."""
     for a in nb.prange(sp.shape[0]):
         c = cnt[a]
         o = offs[a]
         if c >= k:
-            _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, FILL, out_i, out_j, o)
+            _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, HALF if half else FILL,
+                   out_i, out_j, o)
             continue
         ia = sidx[a]
         b0 = a * k
-        for s in range(c):
-            jb = sidx[buf[b0 + s]]
-            out_i[o + s] = min(ia, jb)
-            out_j[o + s] = max(ia, jb)
+        if half:
+            for s in range(c):
+                out_j[o + s] = sidx[buf[b0 + s]]
+        else:
+            for s in range(c):
+                jb = sidx[buf[b0 + s]]
+                out_i[o + s] = min(ia, jb)
+                out_j[o + s] = max(ia, jb)
 
 
 @nb.njit(cache=True)
@@ -322,6 +339,22 @@ def grid_pairs(p, r, extra, plo, cs, dims, r_equal=-1.0, sort=True):
     Returns:
         (pi, pj) int64, sorted by (i, j) when ``sort``, else in the grid's deterministic order.
     """
+    g = _slot_pass(p, r, extra, plo, cs, dims, r_equal)
+    total = g[-1]
+    pi = np.empty(total, np.int64)
+    pj = np.empty(total, np.int64)
+    _compact(*g[:-1], False, pi, pj)
+    if not sort:
+        return pi, pj
+    si = np.empty(total, np.int64)
+    sj = np.empty(total, np.int64)
+    _sort_pairs(pi, pj, n, si, sj)
+    return si, sj
+
+
+def _slot_pass(p, r, extra, plo, cs, dims, r_equal):
+    """Sort, gather and the single test pass of grid_pairs: (sp, sr, sidx, skey, cstart, nx,
+    ny, nz, extra, k, buf, cnt, offs, total), with extra the test's (see grid_pairs)."""
     n = p.shape[0]
     nx, ny, nz = dims
     ncell = nx * ny * nz
@@ -348,15 +381,17 @@ def grid_pairs(p, r, extra, plo, cs, dims, r_equal=-1.0, sort=True):
     offs = np.zeros(n, np.int64)  # exclusive prefix sum: the first slot of a's pairs
     np.cumsum(cnt[:-1], out=offs[1:])
     total = int(offs[-1] + cnt[-1])
-    pi = np.empty(total, np.int64)
-    pj = np.empty(total, np.int64)
-    _compact(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt, offs, pi, pj)
-    if not sort:
-        return pi, pj
-    si = np.empty(total, np.int64)
-    sj = np.empty(total, np.int64)
-    _sort_pairs(pi, pj, n, si, sj)
-    return si, sj
+    return sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt, offs, total
+
+
+def grid_half(p, extra, plo, cs, dims, dtype=np.int64):
+    """The half-shell pairs of equal zero-radius points (|p_a - p_b| < extra), by sorted
+    slot: (sidx, offs, cnt, hj), the pairs of sorted slot a being (sidx[a], hj[q]) for q in
+    [offs[a], offs[a] + cnt[a]), in the order grid_pairs finds them; hj of ``dtype``."""
+    g = _slot_pass(p, np.empty(0), extra, plo, cs, dims, 0.0)
+    hj = np.empty(g[-1], dtype)
+    _compact(*g[:-1], True, hj[:0], hj)
+    return g[2], g[12], g[11], hj
 
 
 def grid_csr(p, r, extra, plo, cs, dims, r_equal=-1.0):

@@ -50,63 +50,10 @@ NO_STOP = np.zeros(1, np.int64)
 
 
 # Neighbour rows (neighbor_rows): the same rows as octree.neighbor_csr(pos, 0.0, n, extra=reach),
-# built for the fluids' equal radii. cellgrid's method, with its cell index, counting sort and
-# gather (cells of edge >= reach, a stable counting sort, pairs from the half shell of five
-# contiguous runs per particle, a count pass and a fill pass, both parallel and each writing
-# only its own slots), with two differences:
-# the fill pass stores without a branch (the slot is overwritten unless the pair is kept) and
-# keeps only j, and the rows come from two stable scatters instead of a sort of every row
+# built for the fluids' equal radii. The pairs come from cellgrid's half shell
+# (cellgrid.grid_half: its cell index, counting sort, gather and single test pass, keeping
+# only j as int32), and the rows from two stable scatters instead of a sort of every row
 # (rows_from_half). Same float test as the octree (no fastmath), so the same pair set.
-
-
-@nb.njit(cache=True, parallel=True, error_model='numpy')
-def _half_shell(sp, sidx, skey, cstart, nx, ny, nz, reach2, fill, offs, cnt, hj):
-    """Slot a's pairs with later slots of its half shell: count them (cnt[a]) or, with
-    ``fill``, write the partners' original indices to hj[offs[a]:offs[a] + cnt[a]]."""
-    for a in nb.prange(sp.shape[0]):
-        k = skey[a]
-        cx = k % nx
-        cy = (k // nx) % ny
-        cz = k // (nx * ny)
-        xa = sp[a, 0]
-        ya = sp[a, 1]
-        za = sp[a, 2]
-        o = offs[a] if fill else 0
-        end = o + cnt[a] if fill else 0
-        x0 = max(cx - 1, 0)
-        x1 = min(cx + 1, nx - 1)
-        for run in range(5):
-            if run == 0:  # own cell (later slots) and the +x cell: one run
-                b0 = a + 1
-                b1 = cstart[k + 2] if cx + 1 < nx else cstart[k + 1]
-            else:  # the x-adjacent cells of rows (dy, dz) = (+1, 0), (-1, +1), (0, +1), (+1, +1)
-                ry = cy + 1 if run == 1 or run == 4 else (cy - 1 if run == 2 else cy)
-                rz = cz if run == 1 else cz + 1
-                if ry < 0 or ry >= ny or rz >= nz:
-                    continue
-                row = (rz * ny + ry) * nx
-                b0 = cstart[row + x0]
-                b1 = cstart[row + x1 + 1]
-            # unsigned candidates and slots: no negative-index test per access
-            if fill:
-                q = np.uint64(o)
-                qend = np.uint64(end)
-                for b in range(np.uint64(b0), np.uint64(b1)):
-                    dx = xa - sp[b, 0]
-                    dy = ya - sp[b, 1]
-                    dz = za - sp[b, 2]
-                    if q < qend:  # true until a's last pair: predicted
-                        hj[q] = sidx[b]
-                    q += np.uint64(dx * dx + dy * dy + dz * dz < reach2)
-                o = np.int64(q)
-            else:
-                for b in range(np.uint64(b0), np.uint64(b1)):
-                    dx = xa - sp[b, 0]
-                    dy = ya - sp[b, 1]
-                    dz = za - sp[b, 2]
-                    o += np.int64(dx * dx + dy * dy + dz * dz < reach2)
-        if not fill:
-            cnt[a] = o
 
 
 @nb.njit(cache=True, parallel=True)
@@ -166,26 +113,10 @@ def neighbor_rows(pos, n, reach):
     plan = cellgrid.grid_dims(lo, p.max(axis=0), reach, n)
     if plan is None:
         return octree.neighbor_csr(pos, 0.0, n, extra=reach)
-    cs, (nx, ny, nz) = plan
-    ncell = nx * ny * nz
-    key = np.empty(n, np.int64)
-    cellgrid._cell_index(p, lo, 1.0 / cs, nx, ny, nz, key)
-    cstart = np.empty(ncell + 2, np.int64)
-    sidx = np.empty(n, np.int64)
-    skey = np.empty(n, np.int64)
-    sp = np.empty((n, 3))
-    cellgrid._counting_sort(key, ncell, cstart, sidx)
-    none = np.empty(0)  # equal radii: no radius copy
-    cellgrid._gather_sorted(key, p, none, sidx, skey, sp, none)
-    cnt = np.empty(n, np.int64)
-    offs = np.zeros(n, np.int64)
-    extra = float(reach)
-    reach2 = extra * extra  # octree's test: (r_i + r_j + extra)^2 with r = 0
-    _half_shell(sp, sidx, skey, cstart, nx, ny, nz, reach2, False, offs, cnt, NO_KEEP)
-    np.cumsum(cnt[:-1], out=offs[1:])
-    total = int(offs[-1] + cnt[-1])
-    hj = np.empty(total, ROW_DTYPE)
-    _half_shell(sp, sidx, skey, cstart, nx, ny, nz, reach2, True, offs, cnt, hj)
+    cs, dims = plan
+    # cellgrid's half shell (octree's test with r = 0: d^2 < (0 + 0 + reach)^2)
+    sidx, offs, cnt, hj = cellgrid.grid_half(p, float(reach), lo, cs, dims, ROW_DTYPE)
+    total = hj.shape[0]
     start = np.empty(n + 1, np.int64)
     tmp = np.empty(2 * total, ROW_DTYPE)
     nbr = np.empty(2 * total, ROW_DTYPE)
