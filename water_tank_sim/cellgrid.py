@@ -348,7 +348,7 @@ def grid_pairs(p, r, extra, plo, cs, dims, r_equal=-1.0, sort=True):
         return pi, pj
     si = np.empty(total, np.int64)
     sj = np.empty(total, np.int64)
-    _sort_pairs(pi, pj, n, si, sj)
+    _sort_pairs(pi, pj, p.shape[0], si, sj)
     return si, sj
 
 
