@@ -15,14 +15,15 @@
 # (-1, +1), (0, +1), (+1, +1) (one contiguous run each). Five runs, ~half the 27-cell
 # candidates, every candidate read from memory that the sort made contiguous.
 #
-# Output: one parallel pass tests each candidate once and writes the sorted slots of a's
-# partners into a block of k slots of its own (k = twice the mean pairs of a deterministic
-# sample, plus 8); a prefix sum of the counts places them, and a parallel compaction writes
-# (i, j) with original indices. A particle with k or more pairs (a clump) overflowed its
-# block and is searched again straight into its place. No slot is written by two threads,
-# so the result does not depend on the thread count; it is the same set, in the same order,
-# as a count pass followed by a fill pass (0.77-0.82x of that at 100k-1M). With equal radii no
-# radius is loaded per candidate. The candidate test is the brute force's float expression,
+# Output: one parallel pass (over rows of cells: a cell's runs are found once for all its
+# particles) tests each candidate once and writes the sorted slots of a's partners into a
+# block of k slots of its own (k = twice the mean pairs of a deterministic sample, plus 8); a
+# prefix sum of the counts places them, and a parallel compaction writes (i, j) with
+# original indices. A particle with k or more pairs (a clump) overflowed its block and is
+# searched again straight into its place. No slot is written by two threads, so the result
+# does not depend on the thread count; it is the same set, in the same order, as a count
+# pass followed by a fill pass (0.66-0.72x of that at 100k-1M). With equal radii no radius is
+# loaded per candidate. grid_half gives the same pairs by sorted slot (the fluids' rows). The candidate test is the brute force's float expression,
 # so the pair set is identical to it. Order: the grid's (deterministic) order, or sorted by
 # (i, j) on request.
 from __future__ import annotations
