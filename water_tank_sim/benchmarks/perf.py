@@ -3,7 +3,7 @@
 # Everything is measured side by side in one run and reported as ratios, because this machine
 # is shared and noisy: a ratio of two timings taken a second apart survives load that makes
 # either timing alone meaningless. Each timing is the best of `repeat` runs after a warm-up
-# (Numba compile and cache load excluded).
+# (Numba compile and cache load excluded): 7 for the search, 3 for the ticks.
 #   search   N uniform points in a unit cube, r such that each has ~10 neighbours within 2r;
 #            octree.pairs as the simulator calls it (equal radii: the uniform cell grid) and the
 #            general multi-level tree vs scipy cKDTree(points).query_pairs(2r) (build + query,
@@ -330,7 +330,9 @@ def main(argv: list[str] | None = None) -> int:
     ball_only = () if args.quick else (1_000_000,)
     repeat = 1 if args.quick else 3
     print(versions())
-    search = bench_search(search_n, repeat)
+    # The search runs take 1 ms - 1.3 s: best of 7 for every contender (interference on this
+    # shared machine only ever slows a run down, and 3 runs of ~0.1 s often all catch some).
+    search = bench_search(search_n, 1 if args.quick else 7)
     print('\n## Neighbour search (pairs within 2r, ~10 neighbours each)\n')
     print(_table(search, ['n', 'pairs', 'octree_s', 'tree_s', 'ckdtree_s', 'speedup',
                           'brute_s', 'identical']))
