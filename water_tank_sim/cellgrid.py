@@ -83,17 +83,15 @@ def _gather_sorted(key, p, r, sidx, skey, sp, sr):
             sr[s] = r[i]
 
 
-COUNT, FILL, SLOTS, HALF = 0, 1, 2, 3  # _run modes
+COUNT, FILL, HALF = 0, 1, 2  # _run modes
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o, cap):
+def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o):
     """Test sorted particle a against sorted slots [b0, b1); count or write its pairs.
 
     COUNT vectorises (a sum of comparisons). FILL stores each hit (a conditional store: a
-    mispredicted branch for about one candidate in six). SLOTS stores every candidate's
-    sorted slot into out_j[min(o, cap)] and advances o on a hit, branch-free: a's own block
-    of slots, complete while fewer hits than the block holds (the caller checks)."""
+    mispredicted branch for about one candidate in six); HALF stores only the partner."""
     xa = sp[a, 0]
     ya = sp[a, 1]
     za = sp[a, 2]
@@ -105,18 +103,7 @@ def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o, cap):
     # (they come from memory, so it cannot prove them >= 0).
     lo = np.uint64(b0)
     hi = np.uint64(b1)
-    if mode == SLOTS:
-        q = np.uint64(o)
-        c = np.uint64(cap)
-        for b in range(lo, hi):
-            dx = xa - sp[b, 0]
-            dy = ya - sp[b, 1]
-            dz = za - sp[b, 2]
-            rr = ra + sr[b] + extra if radii else extra
-            out_j[min(q, c)] = b  # the sorted slot: _compact looks up the index of hits only
-            q += np.uint64(dx * dx + dy * dy + dz * dz < rr * rr)
-        o = np.int64(q)
-    elif mode == HALF:  # FILL without i: out_j gets the partners' indices
+    if mode == HALF:  # FILL without i: out_j gets the partners' indices
         q = np.uint64(o)
         for b in range(lo, hi):
             dx = xa - sp[b, 0]
@@ -152,32 +139,27 @@ def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o, cap):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, mode, out_i, out_j, o, cap=0):
-    """The five half-shell runs of sorted particle a; returns o + the pairs found."""
-    k = skey[a]
-    cx = k % nx
-    cy = (k // nx) % ny
-    cz = k // (nx * ny)
-    # Own cell (later particles) and the +x cell: one run.
-    hi = cstart[k + 2] if cx + 1 < nx else cstart[k + 1]
-    o = _run(a, a + 1, hi, sp, sr, extra, mode, sidx, out_i, out_j, o, cap)
-    x0 = max(cx - 1, 0)
-    x1 = min(cx + 1, nx - 1)
-    for row in range(4):
-        if row == 0:
-            ry, rz = cy + 1, cz
-        elif row == 1:
-            ry, rz = cy - 1, cz + 1
-        elif row == 2:
-            ry, rz = cy, cz + 1
-        else:
-            ry, rz = cy + 1, cz + 1
-        if ry < 0 or ry >= ny or rz >= nz:
-            continue
-        base = (rz * ny + ry) * nx
-        o = _run(a, cstart[base + x0], cstart[base + x1 + 1], sp, sr, extra, mode, sidx,
-                 out_i, out_j, o, cap)
-    return o
+def _run_slots(a, b0, b1, sp, sr, extra, out, o, cap):
+    """_run's test, storing every candidate's sorted slot into out[min(o, cap)] and advancing
+    o on a hit, branch-free: a's own block of slots, complete while fewer hits than the block
+    holds (the caller checks)."""
+    xa = sp[a, 0]
+    ya = sp[a, 1]
+    za = sp[a, 2]
+    radii = sr.shape[0] > 0  # see _run
+    ra = sr[a] if radii else 0.0
+    lo = np.uint64(b0)
+    hi = np.uint64(b1)
+    q = np.uint64(o)
+    c = np.uint64(cap)
+    for b in range(lo, hi):
+        dx = xa - sp[b, 0]
+        dy = ya - sp[b, 1]
+        dz = za - sp[b, 2]
+        rr = ra + sr[b] + extra if radii else extra
+        out[min(q, c)] = b  # the sorted slot: _compact looks up the index of hits only
+        q += np.uint64(dx * dx + dy * dy + dz * dz < rr * rr)
+    return np.int64(q)
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
@@ -189,13 +171,35 @@ def _row_run(cstart, nx, ny, nz, x0, x1, ry, rz):
     return cstart[base + x0], cstart[base + x1 + 1]
 
 
+@nb.njit(cache=True, error_model='numpy')
+def _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, mode, out_i, out_j, o):
+    """The five half-shell runs of sorted particle a; returns o + the pairs found. For the
+    sample and the overflowed blocks only (the main pass walks rows, _fill_slots): compiled
+    once, with one copy of the run's loop per mode (Numba compile time)."""
+    k = skey[a]
+    cx = k % nx
+    cy = (k // nx) % ny
+    cz = k // (nx * ny)
+    x0 = max(cx - 1, 0)
+    x1 = min(cx + 1, nx - 1)
+    # Own cell (later particles) and the +x cell: one run; then the rows (dy, dz) = (+1, 0),
+    # (-1, +1), (0, +1), (+1, +1).
+    runs = (a + 1, cstart[k + 2] if cx + 1 < nx else cstart[k + 1],
+            *_row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz),
+            *_row_run(cstart, nx, ny, nz, x0, x1, cy - 1, cz + 1),
+            *_row_run(cstart, nx, ny, nz, x0, x1, cy, cz + 1),
+            *_row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz + 1))
+    for r in range(5):
+        o = _run(a, runs[2 * r], runs[2 * r + 1], sp, sr, extra, mode, sidx, out_i, out_j, o)
+    return o
+
+
 @nb.njit(cache=True, parallel=True, error_model='numpy')
 def _fill_slots(sp, sr, sidx, cstart, nx, ny, nz, extra, k, buf, cnt):
     """One pass that tests and writes: the sorted slots of a's partners into its block
-    buf[a k : (a + 1) k] (SLOTS), cnt[a] = its pairs; a block with cnt[a] >= k is incomplete
+    buf[a k : (a + 1) k] (_run_slots), cnt[a] = its pairs; a block with cnt[a] >= k is incomplete
     (see _compact). The half shell of _shell, walked by rows of cells (parallel over rows):
     a cell's runs are found once for all its particles, and no cell index is divided."""
-    none = np.empty(0, np.int64)
     for row in nb.prange(ny * nz):
         cz = row // ny
         cy = row - cz * ny
@@ -208,18 +212,16 @@ def _fill_slots(sp, sr, sidx, cstart, nx, ny, nz, extra, k, buf, cnt):
             hi = cstart[kc + 2] if cx + 1 < nx else a1  # own cell and the +x cell
             x0 = max(cx - 1, 0)
             x1 = min(cx + 1, nx - 1)
-            l0, h0 = _row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz)
-            l1, h1 = _row_run(cstart, nx, ny, nz, x0, x1, cy - 1, cz + 1)
-            l2, h2 = _row_run(cstart, nx, ny, nz, x0, x1, cy, cz + 1)
-            l3, h3 = _row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz + 1)
+            rows = (*_row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz),
+                    *_row_run(cstart, nx, ny, nz, x0, x1, cy - 1, cz + 1),
+                    *_row_run(cstart, nx, ny, nz, x0, x1, cy, cz + 1),
+                    *_row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz + 1))
             for a in range(a0, a1):
                 o0 = a * k
                 c = o0 + k - 1
-                o = _run(a, a + 1, hi, sp, sr, extra, SLOTS, sidx, none, buf, o0, c)
-                o = _run(a, l0, h0, sp, sr, extra, SLOTS, sidx, none, buf, o, c)
-                o = _run(a, l1, h1, sp, sr, extra, SLOTS, sidx, none, buf, o, c)
-                o = _run(a, l2, h2, sp, sr, extra, SLOTS, sidx, none, buf, o, c)
-                o = _run(a, l3, h3, sp, sr, extra, SLOTS, sidx, none, buf, o, c)
+                o = _run_slots(a, a + 1, hi, sp, sr, extra, buf, o0, c)
+                for r in range(4):  # one copy of the loop: a quarter of the compile time
+                    o = _run_slots(a, rows[2 * r], rows[2 * r + 1], sp, sr, extra, buf, o, c)
                 cnt[a] = o - o0
 
 
