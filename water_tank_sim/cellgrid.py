@@ -23,9 +23,9 @@
 # searched again straight into its place. No slot is written by two threads, so the result
 # does not depend on the thread count; it is the same set, in the same order, as a count
 # pass followed by a fill pass (0.66-0.72x of that at 100k-1M). With equal radii no radius is
-# loaded per candidate. grid_half gives the same pairs by sorted slot (the fluids' rows). The candidate test is the brute force's float expression,
-# so the pair set is identical to it. Order: the grid's (deterministic) order, or sorted by
-# (i, j) on request.
+# loaded per candidate. grid_half gives the same pairs by sorted slot (the fluids' rows).
+# The candidate test is the brute force's float expression, so the pair set is identical to
+# it. Order: the grid's (deterministic) order, or sorted by (i, j) on request.
 from __future__ import annotations
 
 import numba as nb
