@@ -83,7 +83,7 @@ def _gather_sorted(key, p, r, sidx, skey, sp, sr):
             sr[s] = r[i]
 
 
-COUNT, FILL, HALF = 0, 1, 2  # _run modes
+COUNT, FILL = 0, 1  # _run modes
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
@@ -91,7 +91,8 @@ def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o):
     """Test sorted particle a against sorted slots [b0, b1); count or write its pairs.
 
     COUNT vectorises (a sum of comparisons). FILL stores each hit (a conditional store: a
-    mispredicted branch for about one candidate in six); HALF stores only the partner."""
+    mispredicted branch for about one candidate in six); with out_i empty it stores only
+    the partner, into out_j."""
     xa = sp[a, 0]
     ya = sp[a, 1]
     za = sp[a, 2]
@@ -103,19 +104,9 @@ def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o):
     # (they come from memory, so it cannot prove them >= 0).
     lo = np.uint64(b0)
     hi = np.uint64(b1)
-    if mode == HALF:  # FILL without i: out_j gets the partners' indices
-        q = np.uint64(o)
-        for b in range(lo, hi):
-            dx = xa - sp[b, 0]
-            dy = ya - sp[b, 1]
-            dz = za - sp[b, 2]
-            rr = ra + sr[b] + extra if radii else extra
-            if dx * dx + dy * dy + dz * dz < rr * rr:
-                out_j[q] = sidx[b]
-                q += np.uint64(1)
-        o = np.int64(q)
-    elif mode == FILL:
+    if mode == FILL:
         ia = sidx[a]
+        pairs = out_i.shape[0] > 0  # else only the partners, into out_j (grid_half)
         q = np.uint64(o)
         for b in range(lo, hi):
             dx = xa - sp[b, 0]
@@ -124,8 +115,11 @@ def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o):
             rr = ra + sr[b] + extra if radii else extra
             if dx * dx + dy * dy + dz * dz < rr * rr:
                 jb = sidx[b]
-                out_i[q] = min(ia, jb)
-                out_j[q] = max(ia, jb)
+                if pairs:
+                    out_i[q] = min(ia, jb)
+                    out_j[q] = max(ia, jb)
+                else:
+                    out_j[q] = jb
                 q += np.uint64(1)
         o = np.int64(q)
     else:
@@ -242,13 +236,12 @@ def _compact(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt, offs, h
              out_j):
     """Pairs (i < j, original indices) from the slot blocks into slots offs[a] on; a block
     that overflowed is searched again and written directly (FILL): same pairs, same order.
-    With ``half``, out_j gets only a's partners (the rows of a's half shell; out_i unused)."""
+    With ``half``, out_j gets only a's partners (the rows of a's half shell; out_i empty)."""
     for a in nb.prange(sp.shape[0]):
         c = cnt[a]
         o = offs[a]
         if c >= k:
-            _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, HALF if half else FILL,
-                   out_i, out_j, o)
+            _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, FILL, out_i, out_j, o)
             continue
         ia = sidx[a]
         b0 = a * k
