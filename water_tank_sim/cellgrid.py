@@ -232,11 +232,11 @@ def _sample_count(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, stride):
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def _compact(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt, offs, half, out_i,
-             out_j):
+def _compact(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt, offs, out_i, out_j):
     """Pairs (i < j, original indices) from the slot blocks into slots offs[a] on; a block
     that overflowed is searched again and written directly (FILL): same pairs, same order.
-    With ``half``, out_j gets only a's partners (the rows of a's half shell; out_i empty)."""
+    With out_i empty, out_j gets only a's partners (the rows of a's half shell), as in FILL."""
+    half = out_i.shape[0] == 0
     for a in nb.prange(sp.shape[0]):
         c = cnt[a]
         o = offs[a]
@@ -339,7 +339,7 @@ def grid_pairs(p, r, extra, plo, cs, dims, r_equal=-1.0, sort=True):
     total = g[-1]
     pi = np.empty(total, np.int64)
     pj = np.empty(total, np.int64)
-    _compact(*g[:-1], False, pi, pj)
+    _compact(*g[:-1], pi, pj)
     if not sort:
         return pi, pj
     si = np.empty(total, np.int64)
@@ -386,7 +386,7 @@ def grid_half(p, extra, plo, cs, dims, dtype=np.int64):
     [offs[a], offs[a] + cnt[a]), in the order grid_pairs finds them; hj of ``dtype``."""
     g = _slot_pass(p, np.empty(0), extra, plo, cs, dims, 0.0)
     hj = np.empty(g[-1], dtype)
-    _compact(*g[:-1], True, hj[:0], hj)
+    _compact(*g[:-1], hj[:0], hj)
     return g[2], g[12], g[11], hj
 
 
