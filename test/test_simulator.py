@@ -322,3 +322,24 @@ def test_cli_run_json():
     bad = subprocess.run([sys.executable, '-m', 'water_tank_sim.cli', 'run', '--set',
                           'substeps=0'], capture_output=True, text=True)
     assert bad.returncode == 2 and 'substeps' in bad.stderr
+
+
+def test_height_order_is_bottom_up_with_side_pairs_first_in_a_layer():
+    """Pairs come out by height layer of their lower ball; within a layer the side-by-side
+    pairs before the stacked ones (|dz| > |d| / 2), each group in its input order."""
+    from water_tank_sim import balls
+
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(-1.0, 1.0, size=(400, 3))
+    pi = rng.integers(0, 400, size=3000)
+    pj = rng.integers(0, 400, size=3000)
+    layer = 0.1
+    order = balls.height_order(pos, pi, pj, layer)
+    assert sorted(order) == list(range(3000))
+    d = pos[pj] - pos[pi]
+    stacked = 4.0 * d[:, 2] ** 2 > (d ** 2).sum(axis=1)
+    zlo = np.minimum(pos[pi, 2], pos[pj, 2])
+    key = np.floor((zlo - zlo.min()) / layer).astype(np.int64) * 2 + stacked
+    expect = np.lexsort((np.arange(3000), key))  # stable by (layer, kind)
+    np.testing.assert_array_equal(order, expect)
+    assert stacked.any() and (~stacked).any()
