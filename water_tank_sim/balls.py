@@ -100,7 +100,10 @@ def pair_contacts(pos, vel, radius, inv_mass, pi, pj, e, mu, v_rest, skin, h, ci
             continue
         vn = ((vel[j, 0] - vel[i, 0]) * nx + (vel[j, 1] - vel[i, 1]) * ny
               + (vel[j, 2] - vel[i, 2]) * nz)
-        if gap < 0.0 and vn < -v_rest:
+        # The tests below are written as one compare each (max/min compile to selects, and
+        # a - b < 0 is exactly a < b): "overlapping" alone is a coin flip in a landing
+        # block, and LLVM tests it first if it is a branch of its own (0.85x for the pass).
+        if max(gap, vn + v_rest) < 0.0:
             # Impact: a binary collision with the current velocities (Poisson/Newton for one
             # pair, e <= 1), applied pair by pair, so no impact can add energy; afterwards the
             # pair is only a non-penetration constraint for the solver sweeps.
@@ -134,14 +137,14 @@ def pair_contacts(pos, vel, radius, inv_mass, pi, pj, e, mu, v_rest, skin, h, ci
                 pos[j, 0] += b * nx
                 pos[j, 1] += b * ny
                 pos[j, 2] += b * nz
-        elif gap < 0.0:
-            t = 0.0
-        elif vn >= -v_rest:
-            if gap > (v_spec - vn) * h:
-                continue  # cannot close within the substep unless the sweeps add > v_spec
-            t = -gap / h
         else:
-            continue  # fast and not yet touching: next substep's impact keeps its energy
+            # Not an impact: a resting overlap (gap < 0, so vn >= -v_rest here) is kept with
+            # t = 0; a slow pair within the skin is kept with t = -gap / h if it can close
+            # its gap within the substep unless the sweeps add > v_spec; a fast pair not yet
+            # touching is dropped (next substep's impact keeps its energy).
+            if min(vn + v_rest, max((v_spec - vn) * h, 0.0) - gap) < 0.0:
+                continue
+            t = min(0.0, -gap / h)
         ci[m] = i
         cj[m] = j
         normal[m, 0] = nx
@@ -173,7 +176,7 @@ def _solve_pair(p, vel, inv_mass, ci, cj, mu, normal, target, lam, shock):
     wj = inv_mass[j]
     if shock:
         wi, wj = _shock_weights(normal[p, 2], wi, wj)
-    wsum = wi + wj
+    inv_wsum = 1.0 / (wi + wj)  # one divide, ahead of the chain through vel
     nx = normal[p, 0]
     ny = normal[p, 1]
     nz = normal[p, 2]
@@ -181,7 +184,7 @@ def _solve_pair(p, vel, inv_mass, ci, cj, mu, normal, target, lam, shock):
     rvy = vel[j, 1] - vel[i, 1]
     rvz = vel[j, 2] - vel[i, 2]
     vn = rvx * nx + rvy * ny + rvz * nz
-    new_lam = max(lam[p] + (target[p] - vn) / wsum, 0.0)
+    new_lam = max(lam[p] + (target[p] - vn) * inv_wsum, 0.0)
     dl = new_lam - lam[p]
     lam[p] = new_lam
     if dl == 0.0:
@@ -196,9 +199,10 @@ def _solve_pair(p, vel, inv_mass, ci, cj, mu, normal, target, lam, shock):
         tx = rvx - vn * nx
         ty = rvy - vn * ny
         tz = rvz - vn * nz
-        vt = np.sqrt(tx * tx + ty * ty + tz * tz)
-        if vt > 0.0:
-            jt = min(vt / wsum, mu * dl) / vt
+        vt2 = tx * tx + ty * ty + tz * tz
+        if vt2 > 0.0:
+            # min(vt / wsum, mu dl) / vt, with one divide
+            jt = min(inv_wsum, mu * dl / np.sqrt(vt2))
             vel[i, 0] += jt * wi * tx
             vel[i, 1] += jt * wi * ty
             vel[i, 2] += jt * wi * tz
@@ -255,11 +259,8 @@ def project_contacts(iterations, m, pos, radius, inv_mass, ci, cj, wall_particle
             if _dist2(pos, i, j) >= rr * rr:
                 continue  # apart (most candidates): no root, no divide
             nx, ny, nz, d = _pair_normal(pos, i, j)
-            overlap = rr - d
-            if overlap <= 0.0:
-                continue
-            if overlap > worst:
-                worst = overlap
+            overlap = rr - d  # >= 0: sqrt is monotone and correctly rounded
+            worst = max(worst, overlap)
             wi = inv_mass[i]
             wj = inv_mass[j]
             if sh:
