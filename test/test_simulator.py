@@ -134,6 +134,53 @@ def test_containment_under_abuse():
     assert np.linalg.norm(sim.tank.omega) == pytest.approx(20.0)
 
 
+@pytest.mark.parametrize('scene', ['cube_drop', 'rain'])
+def test_wall_clearance_skip_is_exact(scene, monkeypatch):
+    """wall_contacts skips the plane tests of particles that the last substep's clamp found
+    clear by more than they and the walls can have moved. With slow balls in a spinning,
+    sliding tank: every skipped particle really is beyond the skin (checked against the plane
+    distances at every substep; without the walls' reach some would not be, so the case
+    tests it), most particles are skipped, and the run is bit-identical to one that tests
+    every particle every substep."""
+    from water_tank_sim import walls
+
+    orig = walls.wall_contacts
+
+    def run(use_clear):
+        sim = Simulator(make_config({'scene': scene, 'max_angular_speed': 12.0,
+                                     'cmd_timeout': 100.0, 'seed': 5}))
+        sim.state.vel[: sim.state.n] = 0.0
+        sim.driver.set_cmd_vel(np.array([0.5, 0.0, 0.2]), np.array([2.0, 0.0, 10.0]), now=0.0)
+        seen = {'skipped': 0, 'tested': 0, 'wrong': 0, 'wrong_without_reach': 0}
+
+        def spy(*a):
+            pos, vel, radius, n, normals, offsets = a[:6]
+            skin, h, clear, reach = a[13], a[14], a[-2], a[-1]
+            if not use_clear:
+                a = a[:-1] + (np.inf,)
+            elif np.isfinite(reach):
+                true_clear = np.empty(n)
+                walls.wall_clearance(pos, radius, n, normals, offsets, true_clear)
+                drift = np.abs(vel[:n]).sum(axis=1) * h
+                skip = clear[:n] - (drift + reach) >= skin
+                seen['skipped'] += int(np.count_nonzero(skip))
+                seen['tested'] += n
+                seen['wrong'] += int(np.count_nonzero(skip & (true_clear < skin)))
+                seen['wrong_without_reach'] += int(np.count_nonzero(
+                    (clear[:n] - drift >= skin) & (true_clear < skin)))
+            return orig(*a)
+        monkeypatch.setattr(walls, 'wall_contacts', spy)
+        sim.run(1.0)
+        monkeypatch.setattr(walls, 'wall_contacts', orig)
+        return sim.state.copy_arrays(), seen
+    a, seen = run(True)
+    b, _ = run(False)
+    assert seen['wrong'] == 0 and seen['wrong_without_reach'] > 0
+    assert seen['skipped'] > 0.5 * seen['tested']
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+
+
 def test_same_seed_same_arrays():
     """Same scene, seed and inputs give bit-identical state; another seed differs."""
     def run(seed):

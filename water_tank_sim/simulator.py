@@ -141,6 +141,7 @@ class Simulator:
         self._candidates = None
         self._order = None  # working slot -> state row while the solver works in cell order
         self._w = self.state
+        self._clear_valid = False
         self.neighbour_builds = 0
         self.stage_time.clear()
         if self.fluid is not None:
@@ -240,6 +241,9 @@ class Simulator:
         """Point the ball passes at the particles: the state itself, or (REORDER_MIN balls and
         more) copies of its rows in the solver's cell order (``self._order``)."""
         st = self.state
+        # Particles may have been added, moved or re-gathered since the last tick: no wall
+        # clearance from it is used (see _pass_walls).
+        self._clear_valid = False
         n = st.n
         if self.fluid is not None or 'contacts' not in self.components or n < REORDER_MIN:
             if self._order is not None:
@@ -304,10 +308,17 @@ class Simulator:
     def _pass_walls(self, h: float) -> None:
         t0 = _time.perf_counter()
         st, tk, cs = self._w, self.tank, self._contact_state
+        reach = math.inf  # the first substep of a tick tests every particle's planes
+        if self._clear_valid:
+            # How far a wall point can have moved (|v| + |omega| R) h in _pass_tank, plus
+            # the drift's g h^2 / 2 (not in |v| h: v is the post-kick velocity); a margin
+            # for round-off.
+            reach = ((max_wall_speed(tk) * h + 0.5 * abs(self._gz()) * h * h) * (1 + 1e-6)
+                     + 1e-12)
         walls.wall_contacts(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
                             tk.position, tk.velocity, tk.omega, self._gz(), self.cfg.restitution,
                             self.cfg.friction, self._v_rest(h), self._skin(), h,
-                            cs.wall_target, cs.wall_lam, cs.near)
+                            cs.wall_target, cs.wall_lam, cs.near, cs.clear, reach)
         self._timed('walls', t0)
 
     def _pass_wall_solve(self, h: float) -> None:
@@ -370,7 +381,8 @@ class Simulator:
         t0 = _time.perf_counter()
         st, tk = self._w, self.tank
         walls.clamp_inside(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
-                           tk.position, tk.velocity, tk.omega, 8)
+                           tk.position, tk.velocity, tk.omega, 8, self._contact_state.clear)
+        self._clear_valid = True  # for the next substep's _pass_walls, within this tick
         self._timed('walls', t0)
 
     # ----------------------------------------------------------------- spawning
@@ -561,3 +573,5 @@ class _ContactArrays:
         self.wall_lam = np.zeros((capacity, walls_count))
         self.touching = np.empty(capacity, np.int64)  # particles with a wall contact
         self.near = np.zeros(capacity, np.uint8)  # within the skin of a wall (wall_contacts)
+        # Wall clearance [m] at the end of the last substep (clamp_inside), valid within a tick.
+        self.clear = np.full(capacity, -np.inf)

@@ -34,7 +34,7 @@ def wall_velocity(x0, x1, x2, tank_pos, tank_vel, omega):
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
 def wall_contacts(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, omega, gz, e, mu,
-                  v_rest, skin, h, target, lam, near):
+                  v_rest, skin, h, target, lam, near, clear, reach):
     """Impacts, projections and the wall constraints of one substep.
 
     Args:
@@ -49,16 +49,29 @@ def wall_contacts(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, ome
         lam (cap, M) out: accumulated normal velocity change, zeroed here.
         near (cap,) uint8 out: 1 if the particle is within the skin of some wall; the rows of
             target and lam are only written (and only meaningful) for those.
+        clear (cap,) [m]: a lower bound of each particle's clearance (min over the walls of
+            signed distance - radius) before this substep's drift, as clamp_inside records it;
+            -inf where unknown.
+        reach [m]: a bound of how far any wall moved toward a point inside the tank since
+            ``clear`` was taken, plus gravity's h^2 / 2 in the drift (inf: do not use clear).
     """
     m = normals.shape[0]
     for i in nb.prange(n):
+        # Most particles are far from every wall. One that was clear of them by more than it
+        # and the walls can have moved since is far without a plane test (the drift moved it
+        # by at most |v|_1 h): exact, the test would say the same.
+        moved = (abs(vel[i, 0]) + abs(vel[i, 1]) + abs(vel[i, 2])) * h + reach
+        if clear[i] - moved >= skin:
+            near[i] = 0
+            continue
         r = radius[i]
-        # Most particles are far from every wall: test first, write nothing for them.
-        far = True
+        # Test the others first, write nothing for the far ones. min(a_k) - r is
+        # min(a_k - r) exactly (subtraction is monotone): one compare instead of M.
+        best = np.inf
         for k in range(m):
-            s = (normals[k, 0] * pos[i, 0] + normals[k, 1] * pos[i, 1]
-                 + normals[k, 2] * pos[i, 2] - offsets[k] - r)
-            far = far and s >= skin
+            best = min(normals[k, 0] * pos[i, 0] + normals[k, 1] * pos[i, 1]
+                       + normals[k, 2] * pos[i, 2] - offsets[k], best)  # NaN propagates
+        far = best - r >= skin
         near[i] = 0 if far else 1
         if far:
             continue
@@ -185,16 +198,32 @@ def project_walls(pos, radius, n, normals, offsets):
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def clamp_inside(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, omega, sweeps):
+def clamp_inside(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, omega, sweeps,
+                 clear):
     """Final containment: project into every wall and drop any velocity into a touched wall.
 
     Alternating projections onto the planes (``sweeps`` rounds; one is exact for a box), then
     relative normal velocity into a wall the sphere touches is removed, so the next drift does
     not start by leaving.
+
+    clear (cap,) out [m], or a 0-length array for none: each particle's clearance (min over
+    the walls of signed distance - radius) where it was inside, -inf where it was moved (the
+    next substep's wall_contacts skips its plane tests for the particles far inside).
     """
     m = normals.shape[0]
+    record = clear.shape[0] > 0
     for i in nb.prange(n):
         r = radius[i]
+        best = np.inf
+        for k in range(m):
+            best = min(normals[k, 0] * pos[i, 0] + normals[k, 1] * pos[i, 1]
+                       + normals[k, 2] * pos[i, 2] - offsets[k], best)  # NaN propagates
+        if best - r >= 0.0:  # inside every wall (most particles): nothing to do
+            if record:
+                clear[i] = best - r
+            continue
+        if record:
+            clear[i] = -np.inf
         for _ in range(sweeps):
             moved = False
             for k in range(m):

@@ -34,6 +34,8 @@ from .kernels import (POLY6_NORM, SPIKY_GRAD_NORM, HalfSpace, halfspace_even, ha
 if TYPE_CHECKING:
     from ..simulator import Simulator
 
+_NO_CLEAR = np.empty(0)  # clamp_inside records no clearances for the fluid passes
+
 # Neighbour rows reach (1 + skin) h around the positions they are built on (the predicted
 # ones). Both kernels fall smoothly to 0 at h and a solve moves particles by << h, so a pair
 # that enters the support during the substep's iterations is negligible (W(0.95 h) ~ 1e-3
@@ -479,7 +481,7 @@ class FluidModel:
         """Final containment of the substep (exact for any convex tank)."""
         st, tk = self.sim.state, self.sim.tank
         walls.clamp_inside(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
-                           tk.position, tk.velocity, tk.omega, 8)
+                           tk.position, tk.velocity, tk.omega, 8, _NO_CLEAR)
 
     def density(self, start: np.ndarray, nbr: np.ndarray, out: np.ndarray) -> None:
         """Poly6 SPH density (with walls) of the current positions into out [kg/m^3]."""
