@@ -134,49 +134,78 @@ def test_containment_under_abuse():
     assert np.linalg.norm(sim.tank.omega) == pytest.approx(20.0)
 
 
-@pytest.mark.parametrize('scene', ['cube_drop', 'rain'])
-def test_wall_clearance_skip_is_exact(scene, monkeypatch):
+@pytest.mark.parametrize('scene,reorder', [('cube_drop', False), ('cube_drop', True),
+                                           ('rain', False)])
+def test_wall_clearance_skips_are_exact(scene, reorder, monkeypatch):
     """wall_contacts skips the plane tests of particles that the last substep's clamp found
-    clear by more than they and the walls can have moved. With slow balls in a spinning,
-    sliding tank: every skipped particle really is beyond the skin (checked against the plane
-    distances at every substep; without the walls' reach some would not be, so the case
-    tests it), most particles are skipped, and the run is bit-identical to one that tests
-    every particle every substep."""
+    clear by more than they and the walls can have moved since, and clamp_inside those that
+    wall_contacts found clear by more than the contact passes can have moved them. With slow
+    balls in a spinning, sliding tank (and in working cell order): every skipped particle
+    really is beyond the skin, or inside, by the true plane distances at every substep
+    (without the walls' reach some would not be, so the case tests it); most particles are
+    skipped; and the run is bit-identical to one that tests every particle every time."""
+    from water_tank_sim import simulator as simmod
     from water_tank_sim import walls
 
-    orig = walls.wall_contacts
+    monkeypatch.setattr(simmod, 'REORDER_MIN', 1 if reorder else 10**9)
+    wall_contacts, clamp_inside = walls.wall_contacts, walls.clamp_inside
+
+    def true_clearance(pos, radius, n, normals, offsets):
+        out = np.empty(n)
+        walls.wall_clearance(pos, radius, n, normals, offsets, out)
+        return out
 
     def run(use_clear):
         sim = Simulator(make_config({'scene': scene, 'max_angular_speed': 12.0,
                                      'cmd_timeout': 100.0, 'seed': 5}))
         sim.state.vel[: sim.state.n] = 0.0
         sim.driver.set_cmd_vel(np.array([0.5, 0.0, 0.2]), np.array([2.0, 0.0, 10.0]), now=0.0)
-        seen = {'skipped': 0, 'tested': 0, 'wrong': 0, 'wrong_without_reach': 0}
+        seen = dict.fromkeys(['walls_skipped', 'walls_seen', 'walls_wrong', 'without_reach',
+                              'clamp_skipped', 'clamp_seen', 'clamp_wrong', 'clamp_moved'], 0)
 
-        def spy(*a):
+        def walls_spy(*a):
             pos, vel, radius, n, normals, offsets = a[:6]
             skin, h, clear, reach = a[13], a[14], a[-2], a[-1]
             if not use_clear:
                 a = a[:-1] + (np.inf,)
             elif np.isfinite(reach):
-                true_clear = np.empty(n)
-                walls.wall_clearance(pos, radius, n, normals, offsets, true_clear)
+                true = true_clearance(pos, radius, n, normals, offsets)
                 drift = np.abs(vel[:n]).sum(axis=1) * h
                 skip = clear[:n] - (drift + reach) >= skin
-                seen['skipped'] += int(np.count_nonzero(skip))
-                seen['tested'] += n
-                seen['wrong'] += int(np.count_nonzero(skip & (true_clear < skin)))
-                seen['wrong_without_reach'] += int(np.count_nonzero(
-                    (clear[:n] - drift >= skin) & (true_clear < skin)))
-            return orig(*a)
-        monkeypatch.setattr(walls, 'wall_contacts', spy)
+                seen['walls_skipped'] += int(np.count_nonzero(skip))
+                seen['walls_seen'] += n
+                seen['walls_wrong'] += int(np.count_nonzero(skip & (true < skin)))
+                seen['without_reach'] += int(np.count_nonzero(
+                    (clear[:n] - drift >= skin) & (true < skin)))
+            return wall_contacts(*a)
+
+        def clamp_spy(*a):
+            pos, vel, radius, n, normals, offsets = a[:6]
+            clear, moved = a[-2], a[-1]
+            if not use_clear:
+                a = a[:-2] + (np.empty(0), np.inf)
+            elif clear.shape[0]:
+                true = true_clearance(pos, radius, n, normals, offsets)
+                skip = clear[:n] - moved >= 0.0
+                seen['clamp_skipped'] += int(np.count_nonzero(skip))
+                seen['clamp_seen'] += n
+                seen['clamp_wrong'] += int(np.count_nonzero(skip & (true < 0.0)))
+                seen['clamp_moved'] += moved > 1e-9
+            return clamp_inside(*a)
+        monkeypatch.setattr(walls, 'wall_contacts', walls_spy)
+        monkeypatch.setattr(walls, 'clamp_inside', clamp_spy)
         sim.run(1.0)
-        monkeypatch.setattr(walls, 'wall_contacts', orig)
+        monkeypatch.setattr(walls, 'wall_contacts', wall_contacts)
+        monkeypatch.setattr(walls, 'clamp_inside', clamp_inside)
         return sim.state.copy_arrays(), seen
     a, seen = run(True)
     b, _ = run(False)
-    assert seen['wrong'] == 0 and seen['wrong_without_reach'] > 0
-    assert seen['skipped'] > 0.5 * seen['tested']
+    assert seen['walls_wrong'] == 0 and seen['without_reach'] > 0, seen
+    assert seen['clamp_wrong'] == 0, seen
+    assert seen['walls_skipped'] > 0.5 * seen['walls_seen'], seen
+    assert seen['clamp_skipped'] > 0.5 * seen['clamp_seen'], seen
+    if scene == 'cube_drop':
+        assert seen['clamp_moved'] > 0, seen  # the contact passes' bound was exercised
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])
 
@@ -228,7 +257,7 @@ def test_speculative_contacts_only_where_the_gap_can_close():
         out = [np.empty(1, np.int64), np.empty(1, np.int64), np.empty((1, 3)), np.empty(1),
                np.empty(1)]
         return balls.pair_contacts(pos, vel, rad, inv_mass, np.array([0]), np.array([1]),
-                                   0.5, 0.3, v_rest, 0.1 * r, h, *out, 2 * v_rest)
+                                   0.5, 0.3, v_rest, 0.1 * r, h, *out, 2 * v_rest)[0]
 
     assert contacts(0.04, 0.0) == 0
     assert contacts(0.005, 0.0) == 1

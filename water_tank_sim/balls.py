@@ -75,9 +75,11 @@ def pair_contacts(pos, vel, radius, inv_mass, pi, pj, e, mu, v_rest, skin, h, ci
         velocity (v_j - v_i) . n; lam (P,) out: zeroed accumulated impulses.
 
     Returns:
-        The number of contacts m (rows [0, m) of the outputs are valid).
+        (m, shifted): the number of contacts m (rows [0, m) of the outputs are valid), and the
+        largest distance an impact moved a particle [m] (0 without impacts).
     """
     m = 0
+    shifted = 0.0
     for p in range(pi.shape[0]):
         i = np.uint64(pi[p])  # unsigned: no negative-index wraparound test on every access
         j = np.uint64(pj[p])
@@ -131,6 +133,7 @@ def pair_contacts(pos, vel, radius, inv_mass, pi, pj, e, mu, v_rest, skin, h, ci
                 shift = -gap * e / wsum
                 a = shift * wi
                 b = shift * wj
+                shifted = max(shifted, a, b)
                 pos[i, 0] -= a * nx
                 pos[i, 1] -= a * ny
                 pos[i, 2] -= a * nz
@@ -153,7 +156,7 @@ def pair_contacts(pos, vel, radius, inv_mass, pi, pj, e, mu, v_rest, skin, h, ci
         target[m] = t
         lam[m] = 0.0
         m += 1
-    return m
+    return m, shifted
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
@@ -245,8 +248,14 @@ def project_contacts(iterations, m, pos, radius, inv_mass, ci, cj, wall_particle
     sweep holds the lower particle of each stacked pair fixed (shock propagation, as in
     solve_contacts): a stack that sank by g h^2 / 2 in the drift is lifted off the floor in one
     bottom-up pass, where mass-weighted Gauss-Seidel needs O(layers^2) sweeps (a 27-layer pile
-    never met the tolerance in 64). Returns the sweeps done.
+    never met the tolerance in 64).
+
+    Returns:
+        (sweeps, moved): the sweeps done, and a bound of how far any particle moved per pair it
+        is in [m]: the sum over the sweeps of the largest overlap corrected (a move is at most
+        the pair's overlap).
     """
+    moved = 0.0
     for it in range(iterations):
         sh = shock and it == 0
         for q in range(wall_particles.shape[0]):
@@ -272,9 +281,10 @@ def project_contacts(iterations, m, pos, radius, inv_mass, ci, cj, wall_particle
             pos[j, 0] += c * wj * nx
             pos[j, 1] += c * wj * ny
             pos[j, 2] += c * wj * nz
+        moved += worst
         if worst < tol:
-            return it + 1
-    return iterations
+            return it + 1, moved
+    return iterations, moved
 
 
 @nb.njit(cache=True, error_model='numpy')

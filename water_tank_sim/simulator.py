@@ -142,6 +142,7 @@ class Simulator:
         self._order = None  # working slot -> state row while the solver works in cell order
         self._w = self.state
         self._clear_valid = False
+        self._contact_moved = 0.0
         self.neighbour_builds = 0
         self.stage_time.clear()
         if self.fluid is not None:
@@ -279,7 +280,8 @@ class Simulator:
         """Re-gather the working copies (and the per-particle wall scratch) in cell order."""
         w, n, cs = self._w, self._w.n, self._contact_state
         q = cellgrid.spatial_order(w.pos[:n], cell)
-        for a in (w.pos, w.vel, w.radius, w.inv_mass, cs.wall_target, cs.wall_lam, cs.near):
+        for a in (w.pos, w.vel, w.radius, w.inv_mass, cs.wall_target, cs.wall_lam, cs.near,
+                  cs.clear):
             a[:n] = a[q]
         self._order = self._order[q]
 
@@ -319,6 +321,7 @@ class Simulator:
                             tk.position, tk.velocity, tk.omega, self._gz(), self.cfg.restitution,
                             self.cfg.friction, self._v_rest(h), self._skin(), h,
                             cs.wall_target, cs.wall_lam, cs.near, cs.clear, reach)
+        self._contact_moved = 0.0  # what the contact passes move particles by (_pass_clamp)
         self._timed('walls', t0)
 
     def _pass_wall_solve(self, h: float) -> None:
@@ -350,15 +353,18 @@ class Simulator:
                 order = balls.height_order(st.pos, pi, pj, 0.5 * st.min_radius)
                 pi, pj = pi[order], pj[order]
             cand = self._candidates = _Candidates(pi, pj, st.pos[:n].copy(), margin, n)
+            if len(pi):  # the most pairs any particle is in (bounds its moves: _pass_clamp)
+                cand.most_pairs = int((np.bincount(pi, minlength=n)
+                                       + np.bincount(pj, minlength=n)).max())
             self.neighbour_builds += 1
         self._timed('neighbours', t0)
         t0 = _time.perf_counter()
         cand.ensure_scratch()
-        m = balls.pair_contacts(st.pos, st.vel, st.radius, st.inv_mass, cand.pi, cand.pj,
-                                cfg.restitution, cfg.friction, self._v_rest(h), skin, h,
-                                cand.ci, cand.cj,
-                                cand.normal, cand.target, cand.lam,
-                                SPECULATIVE_SPEED * self._v_rest(h))
+        m, shifted = balls.pair_contacts(st.pos, st.vel, st.radius, st.inv_mass, cand.pi,
+                                         cand.pj, cfg.restitution, cfg.friction,
+                                         self._v_rest(h), skin, h, cand.ci, cand.cj,
+                                         cand.normal, cand.target, cand.lam,
+                                         SPECULATIVE_SPEED * self._v_rest(h))
         touching = cs.touching[:walls.touching(cs.wall_target, cs.near, n, cs.touching)]
         balls.solve_contacts(cfg.iterations, m, st.vel, st.pos, st.inv_mass, cand.ci, cand.cj,
                              cfg.friction, cand.normal, cand.target, cand.lam, touching,
@@ -372,16 +378,22 @@ class Simulator:
         # that an impact wave compressed, and a lifted ball can be pushed into a neighbour
         # that was not a contact (a fast pair not yet touching; 0.84 r overlaps in a landing
         # block before this).
-        balls.project_contacts(PROJECTION_MAX_SWEEPS, len(cand.pi), st.pos, st.radius,
-                               st.inv_mass, cand.pi, cand.pj, touching, tk.world_normals,
-                               tk.world_offsets, 0.1 * skin, self._gz() != 0.0)
+        _, projected = balls.project_contacts(PROJECTION_MAX_SWEEPS, len(cand.pi), st.pos,
+                                              st.radius, st.inv_mass, cand.pi, cand.pj,
+                                              touching, tk.world_normals, tk.world_offsets,
+                                              0.1 * skin, self._gz() != 0.0)
+        # No particle moved further than its pairs times the largest move per pair (the
+        # touching ones also moved into the walls, but wall_contacts marked them unknown).
+        self._contact_moved = (cand.most_pairs * (shifted + projected) * (1 + 1e-6)
+                               + 1e-12)
         self._timed('projection', t0)
 
     def _pass_clamp(self, h: float) -> None:
         t0 = _time.perf_counter()
         st, tk = self._w, self.tank
         walls.clamp_inside(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
-                           tk.position, tk.velocity, tk.omega, 8, self._contact_state.clear)
+                           tk.position, tk.velocity, tk.omega, 8, self._contact_state.clear,
+                           self._contact_moved)
         self._clear_valid = True  # for the next substep's _pass_walls, within this tick
         self._timed('walls', t0)
 
@@ -540,6 +552,7 @@ class _Candidates:
         self.pos_at_build = pos_at_build
         self.margin = margin
         self.n = n
+        self.most_pairs = 0  # the most pairs any one particle is in
         self.ci = self.cj = self.normal = self.target = self.lam = None
 
     def ensure_scratch(self) -> None:

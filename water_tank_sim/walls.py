@@ -49,9 +49,10 @@ def wall_contacts(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, ome
         lam (cap, M) out: accumulated normal velocity change, zeroed here.
         near (cap,) uint8 out: 1 if the particle is within the skin of some wall; the rows of
             target and lam are only written (and only meaningful) for those.
-        clear (cap,) [m]: a lower bound of each particle's clearance (min over the walls of
-            signed distance - radius) before this substep's drift, as clamp_inside records it;
-            -inf where unknown.
+        clear (cap,) in/out [m]: in, a lower bound of each particle's clearance (min over the
+            walls of signed distance - radius) before this substep's drift, as clamp_inside
+            records it, -inf where unknown; out, a lower bound of it now, -inf for the ``near``
+            particles (this pass moves them), for clamp_inside.
         reach [m]: a bound of how far any wall moved toward a point inside the tank since
             ``clear`` was taken, plus gravity's h^2 / 2 in the drift (inf: do not use clear).
     """
@@ -63,6 +64,7 @@ def wall_contacts(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, ome
         moved = (abs(vel[i, 0]) + abs(vel[i, 1]) + abs(vel[i, 2])) * h + reach
         if clear[i] - moved >= skin:
             near[i] = 0
+            clear[i] -= moved
             continue
         r = radius[i]
         # Test the others first, write nothing for the far ones. min(a_k) - r is
@@ -74,7 +76,9 @@ def wall_contacts(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, ome
         far = best - r >= skin
         near[i] = 0 if far else 1
         if far:
+            clear[i] = best - r
             continue
+        clear[i] = -np.inf
         for k in range(m):
             lam[i, k] = 0.0
             nx = normals[k, 0]
@@ -199,20 +203,26 @@ def project_walls(pos, radius, n, normals, offsets):
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
 def clamp_inside(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, omega, sweeps,
-                 clear):
+                 clear, moved):
     """Final containment: project into every wall and drop any velocity into a touched wall.
 
     Alternating projections onto the planes (``sweeps`` rounds; one is exact for a box), then
     relative normal velocity into a wall the sphere touches is removed, so the next drift does
     not start by leaving.
 
-    clear (cap,) out [m], or a 0-length array for none: each particle's clearance (min over
-    the walls of signed distance - radius) where it was inside, -inf where it was moved (the
-    next substep's wall_contacts skips its plane tests for the particles far inside).
+    clear (cap,) in/out [m], or a 0-length array for none: in, a lower bound of each
+    particle's clearance (min over the walls of signed distance - radius) from wall_contacts;
+    out, a lower bound of it now where the particle is inside, -inf where it was moved (the
+    next substep's wall_contacts skips the plane tests of the particles far inside).
+    moved [m]: a bound of how far any particle moved since wall_contacts (the contact
+    passes); a particle clear by more than that is inside without a plane test.
     """
     m = normals.shape[0]
     record = clear.shape[0] > 0
     for i in nb.prange(n):
+        if record and clear[i] - moved >= 0.0:
+            clear[i] -= moved  # inside every wall (most particles): exact, as the test says
+            continue
         r = radius[i]
         best = np.inf
         for k in range(m):
