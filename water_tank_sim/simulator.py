@@ -34,9 +34,10 @@ SPECULATIVE_SPEED = 2.0
 # From this many balls the substeps work on copies of the particles gathered in cell order
 # (re-ordered at a neighbour rebuild, see REORDER_EVERY, and scattered back to the state's rows
 # after each tick): the sweeps then walk memory forwards instead of jumping between spawn-order
-# rows (0.64-0.75x the tick at 1M). Smaller scenes fit in cache (no gain measured at 20k) and
-# keep working on the state itself.
-REORDER_MIN = 50_000
+# rows (0.64-0.75x the tick at 1M; 0.93-0.97x at 20k, once the sweeps got faster). Smaller
+# scenes fit in cache (no gain at 10k, 1.00-1.06x at 1k: the gather and scatter) and keep
+# working on the state itself.
+REORDER_MIN = 15_000
 # Re-order at one neighbour rebuild in this many: a landing block rebuilds every substep, and
 # the order decays far slower than that (a re-order of 1M costs ~150 ms, a third of a rebuild).
 REORDER_EVERY = 4
