@@ -134,16 +134,20 @@ def test_containment_under_abuse():
     assert np.linalg.norm(sim.tank.omega) == pytest.approx(20.0)
 
 
-@pytest.mark.parametrize('scene,reorder', [('cube_drop', False), ('cube_drop', True),
-                                           ('rain', False)])
-def test_wall_clearance_skips_are_exact(scene, reorder, monkeypatch):
+@pytest.mark.parametrize('scene,reorder,elastic', [('cube_drop', False, False),
+                                                   ('cube_drop', True, False),
+                                                   ('cube_drop', False, True),
+                                                   ('rain', False, False)])
+def test_wall_clearance_skips_are_exact(scene, reorder, elastic, monkeypatch):
     """wall_contacts skips the plane tests of particles that the last substep's clamp found
     clear by more than they and the walls can have moved since, and clamp_inside those that
     wall_contacts found clear by more than the contact passes can have moved them. With slow
-    balls in a spinning, sliding tank (and in working cell order): every skipped particle
-    really is beyond the skin, or inside, by the true plane distances at every substep
-    (without the walls' reach some would not be, so the case tests it); most particles are
-    skipped; and the run is bit-identical to one that tests every particle every time."""
+    balls in a spinning, sliding tank (in working cell order too), and an elastic block
+    (e = 1, mu = 0) whose impacts push balls through the walls: every skipped particle really
+    is beyond the skin, or inside, by the true plane distances at every substep (without the
+    walls' reach some would not be, so the case tests it); every clearance the kernels hand
+    on is a lower bound of the true one; most particles are skipped; and the run is
+    bit-identical to one that tests every particle every time."""
     from water_tank_sim import simulator as simmod
     from water_tank_sim import walls
 
@@ -156,12 +160,21 @@ def test_wall_clearance_skips_are_exact(scene, reorder, monkeypatch):
         return out
 
     def run(use_clear):
-        sim = Simulator(make_config({'scene': scene, 'max_angular_speed': 12.0,
-                                     'cmd_timeout': 100.0, 'seed': 5}))
-        sim.state.vel[: sim.state.n] = 0.0
-        sim.driver.set_cmd_vel(np.array([0.5, 0.0, 0.2]), np.array([2.0, 0.0, 10.0]), now=0.0)
+        values = {'scene': scene, 'max_angular_speed': 12.0, 'cmd_timeout': 100.0, 'seed': 5}
+        if elastic:
+            values.update(restitution=1.0, friction=0.0)
+        sim = Simulator(make_config(values))
+        if not elastic:
+            sim.state.vel[: sim.state.n] = 0.0
+            sim.driver.set_cmd_vel(np.array([0.5, 0.0, 0.2]), np.array([2.0, 0.0, 10.0]),
+                                   now=0.0)
         seen = dict.fromkeys(['walls_skipped', 'walls_seen', 'walls_wrong', 'without_reach',
-                              'clamp_skipped', 'clamp_seen', 'clamp_wrong', 'clamp_moved'], 0)
+                              'clamp_skipped', 'clamp_seen', 'clamp_wrong', 'clamp_moved',
+                              'not_a_bound', 'clamp_pushed'], 0)
+
+        def check_bound(pos, radius, n, normals, offsets, clear):
+            true = true_clearance(pos, radius, n, normals, offsets)
+            seen['not_a_bound'] += int(np.count_nonzero(clear[:n] > true))
 
         def walls_spy(*a):
             pos, vel, radius, n, normals, offsets = a[:6]
@@ -177,7 +190,10 @@ def test_wall_clearance_skips_are_exact(scene, reorder, monkeypatch):
                 seen['walls_wrong'] += int(np.count_nonzero(skip & (true < skin)))
                 seen['without_reach'] += int(np.count_nonzero(
                     (clear[:n] - drift >= skin) & (true < skin)))
-            return wall_contacts(*a)
+            out = wall_contacts(*a)
+            if use_clear:
+                check_bound(pos, radius, n, normals, offsets, clear)
+            return out
 
         def clamp_spy(*a):
             pos, vel, radius, n, normals, offsets = a[:6]
@@ -191,7 +207,11 @@ def test_wall_clearance_skips_are_exact(scene, reorder, monkeypatch):
                 seen['clamp_seen'] += n
                 seen['clamp_wrong'] += int(np.count_nonzero(skip & (true < 0.0)))
                 seen['clamp_moved'] += moved > 1e-9
-            return clamp_inside(*a)
+                seen['clamp_pushed'] += int(np.count_nonzero(true < 0.0))
+            out = clamp_inside(*a)
+            if use_clear and clear.shape[0]:
+                check_bound(pos, radius, n, normals, offsets, clear)
+            return out
         monkeypatch.setattr(walls, 'wall_contacts', walls_spy)
         monkeypatch.setattr(walls, 'clamp_inside', clamp_spy)
         sim.run(1.0)
@@ -200,8 +220,12 @@ def test_wall_clearance_skips_are_exact(scene, reorder, monkeypatch):
         return sim.state.copy_arrays(), seen
     a, seen = run(True)
     b, _ = run(False)
-    assert seen['walls_wrong'] == 0 and seen['without_reach'] > 0, seen
-    assert seen['clamp_wrong'] == 0, seen
+    assert seen['walls_wrong'] == 0, seen
+    if not elastic:
+        assert seen['without_reach'] > 0, seen
+    assert seen['clamp_wrong'] == 0 and seen['not_a_bound'] == 0, seen
+    if elastic:
+        assert seen['clamp_pushed'] > 0, seen  # the clamp's projection ran between skips
     assert seen['walls_skipped'] > 0.5 * seen['walls_seen'], seen
     assert seen['clamp_skipped'] > 0.5 * seen['clamp_seen'], seen
     if scene == 'cube_drop':

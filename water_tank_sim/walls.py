@@ -235,12 +235,12 @@ def clamp_inside(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, omeg
         if record:
             clear[i] = -np.inf
         for _ in range(sweeps):
-            moved = False
+            pushed = False
             for k in range(m):
                 s = (normals[k, 0] * pos[i, 0] + normals[k, 1] * pos[i, 1]
                      + normals[k, 2] * pos[i, 2] - offsets[k] - r)
                 if s < 0.0:
-                    moved = True
+                    pushed = True
                     pos[i, 0] -= s * normals[k, 0]
                     pos[i, 1] -= s * normals[k, 1]
                     pos[i, 2] -= s * normals[k, 2]
@@ -252,7 +252,7 @@ def clamp_inside(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, omeg
                         vel[i, 0] -= vn * normals[k, 0]
                         vel[i, 1] -= vn * normals[k, 1]
                         vel[i, 2] -= vn * normals[k, 2]
-            if not moved:
+            if not pushed:
                 break
 
 
