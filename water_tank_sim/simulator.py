@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from . import balls, cellgrid, integrate, octree, walls
+from . import balls, cellgrid, integrate, octree, permute, walls
 from .config import Config, make_config
 from .errors import ConfigError, InputError
 from .fluids import FLUID_MODELS
@@ -263,19 +263,16 @@ class Simulator:
         if w is st or w.capacity < n:
             w = self._w = _Work(st.capacity)
         w.n, w.min_radius = n, st.min_radius
-        o = self._order
-        np.take(st.pos[:n], o, axis=0, out=w.pos[:n])
-        np.take(st.vel[:n], o, axis=0, out=w.vel[:n])
-        np.take(st.radius[:n], o, out=w.radius[:n])
-        np.take(st.inv_mass[:n], o, out=w.inv_mass[:n])
+        permute.gather_rows(self._order, n, st.pos, st.vel, st.radius, st.inv_mass, w.pos,
+                            w.vel, w.radius, w.inv_mass)
 
     def _work_end(self) -> None:
         """Scatter the working copies' positions and velocities back to the state's rows."""
         if self._w is self.state:
             return
-        n, o, w = self.state.n, self._order, self._w
-        self.state.pos[o] = w.pos[:n]
-        self.state.vel[o] = w.vel[:n]
+        w = self._w
+        permute.scatter_rows(self._order, self.state.n, w.pos, w.vel, self.state.pos,
+                             self.state.vel)
 
     def _reorder(self, cell: float) -> None:
         """Re-gather the working copies (and the per-particle wall scratch) in cell order."""
