@@ -209,12 +209,16 @@ def cloud_from_arrays(types: MessageTypes, header: Any, columns: Mapping[str, Ar
         'offsets': offsets,
         'itemsize': point_step,
     })
-    points = np.zeros(n, dtype=layout)
+    # The points are written straight into the message's data container (zeroed, so padding
+    # bytes are 0); each field has its column's dtype, so the column tells if it is finite.
+    data, view = types.uint8_buffer(point_step * n)
+    points = view.view(layout)
     is_dense = True
     for name, arr, code in zip(names, arrays, codes, strict=True):
         points[name] = arr
         if code in (FLOAT32, FLOAT64) and is_dense and name not in _PACKED_COLOUR_FIELDS:
-            is_dense = bool(np.isfinite(points[name]).all())
+            is_dense = bool(np.isfinite(arr).all())
+    del points, view  # the container alone holds the bytes now
 
     fields = [
         types.PointField(name=name, offset=off, datatype=code, count=1)
@@ -222,7 +226,7 @@ def cloud_from_arrays(types: MessageTypes, header: Any, columns: Mapping[str, Ar
     ]
     return types.construct(
         types.PointCloud2,
-        arrays={'data': types.uint8_array(points.view(np.uint8))},
+        arrays={'data': data},
         header=header,
         height=1,
         width=n,

@@ -107,6 +107,22 @@ class MessageTypes:
         """
         return self.primitive_array(data, np.uint8)
 
+    def uint8_buffer(self, nbytes: int) -> tuple[Any, np.ndarray]:
+        """A zeroed ``uint8[]`` field container of ``nbytes`` and a writable numpy view of it.
+
+        Filling the view fills the field: no copy of a finished buffer into the container
+        (for a 2 MB cloud the copy and its fresh pages were a third of building the message).
+
+        Returns:
+            (container, view): ``array.array('B')`` (rclpy) or a numpy uint8 array (rosbags,
+            then view is container), and (nbytes,) uint8 over the same memory.
+        """
+        if self.backend == 'rosbags':
+            buf = np.zeros(nbytes, np.uint8)
+            return buf, buf
+        out = array.array('B', b'\0') * nbytes
+        return out, np.frombuffer(out, np.uint8)
+
     def primitive_array(self, values: bytes | bytearray | memoryview | ArrayLike,
                         dtype: Any) -> Any:
         """Return ``values`` as the container this backend wants for a primitive sequence.

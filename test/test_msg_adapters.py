@@ -135,6 +135,22 @@ def test_cloud_is_dense_false_with_nan(backend: str) -> None:
 
 
 @pytest.mark.parametrize('backend', BACKENDS)
+def test_cloud_padding_bytes_are_zero(backend: str) -> None:
+    """Points are written into the data container in place: alignment padding is 0, not
+    whatever the memory held, and the bytes are the structured points' bytes."""
+    types = _types(backend)
+    for _ in range(3):  # fresh containers may reuse freed memory
+        cols = {'a': np.array([1, 2, 3], np.uint8), 'b': np.array([0.5, -1.0, 2.0], np.float32)}
+        msg = ma.cloud_from_arrays(types, ma.header(types, 'world', 0), cols)
+        assert msg.point_step == 8 and [f.offset for f in msg.fields] == [0, 4]
+        raw = np.frombuffer(bytes(msg.data), np.uint8).reshape(3, 8)
+        np.testing.assert_array_equal(raw[:, 1:4], 0)
+        np.testing.assert_array_equal(raw[:, 0], [1, 2, 3])
+        np.testing.assert_array_equal(raw[:, 4:].copy().view(np.float32)[:, 0], cols['b'])
+        del msg
+
+
+@pytest.mark.parametrize('backend', BACKENDS)
 def test_particle_cloud_fields(backend: str) -> None:
     """particle_cloud writes x, y, z, rgb, speed then extras, and reads back."""
     types = _types(backend)
@@ -410,6 +426,11 @@ def test_colormap() -> None:
         ma.colormap([0.0], 0, 1, name='jet')  # type: ignore[arg-type]
     with pytest.raises(ma.InputError, match='lo <= hi'):
         ma.colormap([0.0], 1, 0)
+    table = ma.colormap_table('viridis')
+    assert table.shape == (ma.COLORMAP_LEVELS + 1, 3) and not table.flags.writeable
+    np.testing.assert_array_equal(ma.colormap([0.25], 0, 1), table[[ma.COLORMAP_LEVELS // 4]])
+    with pytest.raises(ma.InputError, match='unknown map'):
+        ma.colormap_table('jet')  # type: ignore[arg-type]
 
 
 # -- markers -----------------------------------------------------------------------------------
