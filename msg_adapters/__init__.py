@@ -1,7 +1,7 @@
 """numpy <-> ROS message conversion, for rclpy and rosbags message classes alike."""
 from __future__ import annotations
 
-from .colors import COLORMAPS, ColormapName, colormap
+from .colors import COLORMAP_LEVELS, COLORMAPS, ColormapName, colormap, colormap_table
 from .errors import AdapterError, CloudError, InputError
 from .geometry import (
     point_from_msg,
@@ -34,6 +34,7 @@ from .types import Backend, MessageTypes, rclpy_types, rosbags_types
 
 __all__ = [
     'COLORMAPS',
+    'COLORMAP_LEVELS',
     'DATATYPE_NAMES',
     'RGB_FIELD',
     'AdapterError',
@@ -45,6 +46,7 @@ __all__ = [
     'cloud_from_arrays',
     'cloud_to_arrays',
     'colormap',
+    'colormap_table',
     'delete_all_marker',
     'duration_from_ns',
     'duration_from_sec',

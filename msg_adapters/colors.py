@@ -8,7 +8,7 @@ from numpy.typing import ArrayLike
 
 from .errors import InputError
 
-__all__ = ['COLORMAPS', 'ColormapName', 'colormap']
+__all__ = ['COLORMAPS', 'COLORMAP_LEVELS', 'ColormapName', 'colormap', 'colormap_table']
 
 ColormapName = Literal['viridis', 'blues']
 
@@ -41,6 +41,25 @@ def _lut(table: np.ndarray) -> np.ndarray:
 
 
 _LUTS = {k: _lut(v) for k, v in COLORMAPS.items()}
+for _t in _LUTS.values():
+    _t.flags.writeable = False
+#: Quantisation of :func:`colormap`: a value's colour is ``colormap_table(name)[k]`` with
+#: k = rint(clip((v - lo) / (hi - lo), 0, 1) * COLORMAP_LEVELS) (NaN: k = 0).
+COLORMAP_LEVELS = _LEVELS
+
+
+def colormap_table(name: ColormapName = 'viridis') -> np.ndarray:
+    """The (COLORMAP_LEVELS + 1, 3) uint8 table :func:`colormap` looks colours up in
+    (read-only), for callers that fuse the lookup into a pass of their own.
+
+    Raises:
+        InputError: unknown map.
+    """
+    table = _LUTS.get(name)
+    if table is None:
+        msg = f'colormap: unknown map {name!r}; use one of {sorted(COLORMAPS)}'
+        raise InputError(msg)
+    return table
 
 
 def colormap(values: ArrayLike, lo: float, hi: float,

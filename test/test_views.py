@@ -7,6 +7,7 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 from ruamel.yaml import YAML
 
@@ -207,3 +208,30 @@ def test_views_are_installed_with_the_package():
     setup = (ROOT / 'setup.py').read_text('utf8')
     assert "(f'share/{PACKAGE}/config', glob('config/*'))" in setup
     assert RVIZ.is_file() and FOXGLOVE.is_file()
+
+
+def test_ball_cloud_columns_in_one_pass_match_the_adapters():
+    """The balls' speed and colour columns (one Numba pass) are msg_adapters' colormap and
+    pack_rgb of |v|, exactly, at the range's ends, beyond them, for NaN and for 0."""
+    from water_tank_sim import cloudcols
+
+    rng = np.random.default_rng(3)
+    vel = np.vstack([rng.normal(size=(2000, 3)), [[0, 0, 0], [2.0, 0, 0], [0, 0, -2.0],
+                                                   [np.nan, 0, 0], [np.inf, 0, 0], [50, 0, 0]]])
+    n = len(vel)
+    for color_max in (2.0, 0.0, 1e-3):
+        speed = np.empty(n, np.float32)
+        rgb = np.empty(n, np.uint32)
+        cloudcols.speed_colors(vel, n, 0.0, color_max, ma.COLORMAP_LEVELS,
+                               ma.colormap_table(outputs.SPEED_MAP), speed, rgb)
+        s = np.sqrt(vel[:, 0] * vel[:, 0] + vel[:, 1] * vel[:, 1] + vel[:, 2] * vel[:, 2])
+        np.testing.assert_array_equal(speed, s.astype(np.float32))
+        expect = ma.pack_rgb(ma.colormap(s, 0.0, color_max, outputs.SPEED_MAP), as_float=False)
+        np.testing.assert_array_equal(rgb, expect)
+
+    sim = Simulator(scene='cube_drop')
+    sim.run(0.3)
+    cols = outputs.particle_columns(sim, ('rgb', 'speed'), 'auto', 2.0)
+    s = outputs.speeds(sim)
+    np.testing.assert_allclose(cols['speed'], s.astype(np.float32), rtol=1e-6)
+    assert cols['rgb'].dtype == np.uint32 and len(cols['rgb']) == sim.state.n

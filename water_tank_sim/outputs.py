@@ -8,6 +8,7 @@ import numpy as np
 
 import msg_adapters as ma
 
+from . import cloudcols
 from .simulator import Simulator
 
 SPEED_MAP = 'viridis'
@@ -56,11 +57,21 @@ def particle_columns(sim: Simulator, fields: tuple[str, ...], color_mode: str,
     st = sim.state
     n = st.n
     out: dict[str, Any] = {'pos': st.pos[:n]}
-    speed = speeds(sim) if 'speed' in fields else None  # once, for the field and the colours
-    if 'rgb' in fields:
-        out['rgb'] = particle_rgb(sim, color_mode, color_max, speed)
-    if speed is not None:
-        out['speed'] = speed.astype(np.float32)
+    if 'rgb' in fields and sim.fluid is None and color_mode in ('auto', 'speed'):
+        # Balls coloured by speed (the default): speed and colour in one pass.
+        speed32 = np.empty(n, np.float32)
+        rgb = np.empty(n, np.uint32)
+        cloudcols.speed_colors(st.vel, n, 0.0, float(color_max), ma.COLORMAP_LEVELS,
+                               ma.colormap_table(SPEED_MAP), speed32, rgb)
+        out['rgb'] = rgb
+        if 'speed' in fields:
+            out['speed'] = speed32
+    else:
+        speed = speeds(sim) if 'speed' in fields else None  # once, for field and colours
+        if 'rgb' in fields:
+            out['rgb'] = particle_rgb(sim, color_mode, color_max, speed)
+        if speed is not None:
+            out['speed'] = speed.astype(np.float32)
     extra: dict[str, np.ndarray] = {}
     if 'velocity' in fields:
         for c, name in enumerate(('vx', 'vy', 'vz')):
