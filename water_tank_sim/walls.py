@@ -32,6 +32,18 @@ def wall_velocity(x0, x1, x2, tank_pos, tank_vel, omega):
             tank_vel[2] + omega[0] * ry - omega[1] * rx)
 
 
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _clearance(pos, i, r, normals, offsets):
+    """min over the walls of (signed distance - r) of sphere i [m]; < 0 means penetration.
+    min(a_k) - r is min(a_k - r) exactly (subtraction is monotone): one subtraction and, in
+    the callers, one compare instead of M. NaN propagates."""
+    best = np.inf
+    for k in range(normals.shape[0]):
+        best = min(normals[k, 0] * pos[i, 0] + normals[k, 1] * pos[i, 1]
+                   + normals[k, 2] * pos[i, 2] - offsets[k], best)
+    return best - r
+
+
 @nb.njit(cache=True, parallel=True, error_model='numpy')
 def wall_contacts(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, omega, gz, e, mu,
                   v_rest, skin, h, target, lam, near, clear, reach):
@@ -61,22 +73,18 @@ def wall_contacts(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, ome
         # Most particles are far from every wall. One that was clear of them by more than it
         # and the walls can have moved since is far without a plane test (the drift moved it
         # by at most |v|_1 h): exact, the test would say the same.
-        moved = (abs(vel[i, 0]) + abs(vel[i, 1]) + abs(vel[i, 2])) * h + reach
-        if clear[i] - moved >= skin:
+        drift = (abs(vel[i, 0]) + abs(vel[i, 1]) + abs(vel[i, 2])) * h + reach
+        if clear[i] - drift >= skin:
             near[i] = 0
-            clear[i] -= moved
+            clear[i] -= drift
             continue
         r = radius[i]
-        # Test the others first, write nothing for the far ones. min(a_k) - r is
-        # min(a_k - r) exactly (subtraction is monotone): one compare instead of M.
-        best = np.inf
-        for k in range(m):
-            best = min(normals[k, 0] * pos[i, 0] + normals[k, 1] * pos[i, 1]
-                       + normals[k, 2] * pos[i, 2] - offsets[k], best)  # NaN propagates
-        far = best - r >= skin
+        # Test the others first, write nothing for the far ones.
+        c = _clearance(pos, i, r, normals, offsets)
+        far = c >= skin
         near[i] = 0 if far else 1
         if far:
-            clear[i] = best - r
+            clear[i] = c
             continue
         clear[i] = -np.inf
         for k in range(m):
@@ -224,13 +232,10 @@ def clamp_inside(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, omeg
             clear[i] -= moved  # inside every wall (most particles): exact, as the test says
             continue
         r = radius[i]
-        best = np.inf
-        for k in range(m):
-            best = min(normals[k, 0] * pos[i, 0] + normals[k, 1] * pos[i, 1]
-                       + normals[k, 2] * pos[i, 2] - offsets[k], best)  # NaN propagates
-        if best - r >= 0.0:  # inside every wall (most particles): nothing to do
+        c = _clearance(pos, i, r, normals, offsets)
+        if c >= 0.0:  # inside every wall (most particles): nothing to do
             if record:
-                clear[i] = best - r
+                clear[i] = c
             continue
         if record:
             clear[i] = -np.inf
