@@ -144,6 +144,7 @@ class Simulator:
         self._w = self.state
         self._clear_valid = False
         self._contact_moved = 0.0
+        self._wall_speed = 0.0
         self.neighbour_builds = 0
         self.stage_time.clear()
         if self.fluid is not None:
@@ -225,6 +226,8 @@ class Simulator:
         nsub = self.substeps_for_tick()
         self.last_substeps = nsub
         h = cfg.dt / nsub
+        # The tank's velocities are set once a tick (driver.update): so is its wall speed.
+        self._wall_speed = max_wall_speed(self.tank)
         self._work_begin()
         for _ in range(nsub):
             for p in self.substep_passes:
@@ -313,7 +316,7 @@ class Simulator:
             # How far a wall point can have moved (|v| + |omega| R) h in _pass_tank, plus
             # the drift's g h^2 / 2 (not in |v| h: v is the post-kick velocity); a margin
             # for round-off.
-            reach = ((max_wall_speed(tk) * h + 0.5 * abs(self._gz()) * h * h) * (1 + 1e-6)
+            reach = ((self._wall_speed * h + 0.5 * abs(self._gz()) * h * h) * (1 + 1e-6)
                      + 1e-12)
         walls.wall_contacts(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
                             tk.position, tk.velocity, tk.omega, self._gz(), self.cfg.restitution,
