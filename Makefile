@@ -33,5 +33,7 @@ test: setup
 bench: setup
 	$(VENV)/bin/water-tank bench perf --quick
 
+# Also Numba's cache: it does not notice an edited module in the kernels that inline it.
 clean:
 	rm -rf $(VENV) build install log *.egg-info
+	find water_tank_sim msg_adapters \( -name '*.nbi' -o -name '*.nbc' \) -delete

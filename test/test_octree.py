@@ -295,24 +295,42 @@ def test_grid_used_for_uniform_radii(monkeypatch):
     assert used_uniform and not calls
 
 
-def test_grid_slot_blocks_overflow_in_a_clump(monkeypatch, search_path):
-    """Equal radii in a uniform cloud with a tight clump: the clump's particles find far more
-    pairs than the slot block the grid sizes from a sample of the cloud, so they take the
-    re-search path; the pairs still equal the brute force, on 1 thread or all, and the
-    per-candidate radius is the same (r + r) + extra as the brute force's."""
+def test_dense_clump_in_a_uniform_cloud(search_path):
+    """Equal radii in a uniform cloud with a tight clump: the clump's runs are ~200 candidates
+    long (many vector chunks, ending anywhere in a chunk) next to runs of a few; the pairs
+    still equal the brute force, with the brute force's (r + r) + extra, and repeat exactly
+    on 1 thread."""
     rng = np.random.default_rng(21)
     n = 4000
     pos = rng.random((n, 3))
     pos[:200] = 0.5 + 0.004 * rng.random((200, 3))  # every clump pair is a pair
     radius = np.full(n, 0.02)  # dense enough for the grid (about one pair per particle)
-    overflowed = []
-    real = octree.cellgrid._compact
-    monkeypatch.setattr(octree.cellgrid, '_compact', lambda *a: overflowed.append(
-        int((a[11] >= a[9]).sum())) or real(*a))
     found = _check(pos, radius, n, extra=0.001)
-    assert (search_path == 'tree') or min(overflowed) >= 150
     assert found > 200 * 199 // 2
     single = _on_one_thread(pairs, pos, radius, n, extra=0.001, sort=False)
     got = pairs(pos, radius, n, extra=0.001, sort=False)
     np.testing.assert_array_equal(got[0], single[0])
     np.testing.assert_array_equal(got[1], single[1])
+
+
+@pytest.mark.parametrize('equal', [True, False])
+def test_near_ties_match_the_brute_force_rounding(equal):
+    """Partners placed within a few ulps of the contact distance, and a lattice whose
+    neighbours sit exactly at it: the vector test rounds as the brute force does (no FMA),
+    so exactly the same pairs are in and out."""
+    rng = np.random.default_rng(33)
+    m = 3000
+    base = 0.2 * rng.random((m, 3))  # dense enough for the grid
+    u = rng.standard_normal((m, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    r = np.full(2 * m, 0.01) if equal else rng.uniform(0.009, 0.011, 2 * m)
+    d = r[:m] + r[m:] + 0.001
+    ulps = rng.uniform(-2.0, 2.0, m)
+    partner = base + u * (d * (1.0 + ulps * np.finfo(float).eps))[:, None]
+    pos = np.concatenate([base, partner])
+    _check(pos, r, 2 * m, extra=0.001)
+    bi, bj = brute_force_pairs(pos, r, 2 * m, 0.001)
+    ties = np.count_nonzero(bj == bi + m)
+    assert 0.2 * m < ties < 0.8 * m  # a share of the near ties is in, a share out
+    lattice = 0.125 * np.stack(np.meshgrid(*[np.arange(8.0)] * 3), -1).reshape(-1, 3)
+    assert _check(lattice, np.full(512, 0.0625), 512) == 0  # distance == 2r is not a pair

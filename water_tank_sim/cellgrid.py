@@ -15,21 +15,24 @@
 # (-1, +1), (0, +1), (+1, +1) (one contiguous run each). Five runs, ~half the 27-cell
 # candidates, every candidate read from memory that the sort made contiguous.
 #
-# Output: one parallel pass (over rows of cells: a cell's runs are found once for all its
-# particles) tests each candidate once and writes the sorted slots of a's partners into a
-# block of k slots of its own (k = twice the mean pairs of a deterministic sample, plus 8); a
-# prefix sum of the counts places them, and a parallel compaction writes (i, j) with
-# original indices. A particle with k or more pairs (a clump) overflowed its block and is
-# searched again straight into its place. No slot is written by two threads, so the result
-# does not depend on the thread count; it is the same set, in the same order, as a count
-# pass followed by a fill pass (0.66-0.72x of that at 100k-1M). With equal radii no radius is
-# loaded per candidate. grid_half gives the same pairs by sorted slot (the fluids' rows).
-# The candidate test is the brute force's float expression, so the pair set is identical to
-# it. Order: the grid's (deterministic) order, or sorted by (i, j) on request.
+# Output: two parallel passes over rows of cells (a cell's runs are found once for all its
+# particles), both testing LANES candidates at a time (simd.py: a vector test and a
+# compress-store, ~0.3x the time of the scalar loop). The first counts each particle's
+# pairs; a prefix sum of the counts places them; the second writes (i, j) with original
+# indices straight into place. No slot is written by two threads, so the result does not
+# depend on the thread count. (The alternative, one pass writing into a block of slots per
+# particle and a compaction, tests each candidate once, but its blocks are fresh pages on
+# every call: ~70-100 MB, ~12 ms to fault in, at 1M. With the vector test a second test
+# costs less.) With equal radii no radius is loaded per candidate. grid_half gives the same
+# pairs by sorted slot (the fluids' rows). The candidate test is the brute force's float
+# expression, so the pair set is identical to it. Order: the grid's (deterministic) order,
+# or sorted by (i, j) on request.
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
+
+from .simd import LANES, hit_mask, hit_mask_radii, popcount, store_pairs, store_partners
 
 # The grid is used when (2 r_max + extra) <= GRID_RADIUS_RATIO * (2 r_min + extra): cells sized
 # for the largest particle then hold at most ~2x the candidates the smallest would need.
@@ -69,90 +72,46 @@ def _counting_sort(key, ncell, cstart, sidx):
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def _gather_sorted(key, p, r, sidx, skey, sp, sr):
-    """Contiguous copies of the keys, positions and radii in sorted order (no radii when r is
-    empty: equal-radius callers)."""
+def _gather_sorted(p, r, sidx, sp, sr):
+    """Contiguous copies of the positions and radii in sorted order (no radii when r is
+    empty: equal-radius callers). sp is (3, n + LANES), one row per axis, sr and sidx
+    (n + LANES,): the vector test reads up to LANES - 1 slots past a run, so the padding is
+    filled (its lanes are masked off; fixed values keep every run deterministic)."""
     radii = r.shape[0] > 0
-    for s in nb.prange(sidx.shape[0]):
+    n = sidx.shape[0] - LANES
+    for s in nb.prange(n):
         i = sidx[s]
-        skey[s] = key[i]
-        sp[s, 0] = p[i, 0]
-        sp[s, 1] = p[i, 1]
-        sp[s, 2] = p[i, 2]
+        sp[0, s] = p[i, 0]
+        sp[1, s] = p[i, 1]
+        sp[2, s] = p[i, 2]
         if radii:
             sr[s] = r[i]
-
-
-COUNT, FILL = 0, 1  # _run modes
-
-
-@nb.njit(cache=True, error_model='numpy', inline='always')
-def _run(a, b0, b1, sp, sr, extra, mode, sidx, out_i, out_j, o):
-    """Test sorted particle a against sorted slots [b0, b1); count or write its pairs.
-
-    COUNT vectorises (a sum of comparisons). FILL stores each hit (a conditional store: a
-    mispredicted branch for about one candidate in six); with out_i empty it stores only
-    the partner, into out_j."""
-    xa = sp[a, 0]
-    ya = sp[a, 1]
-    za = sp[a, 2]
-    # Equal radii (sr empty): extra is then the whole (r + r) + extra, as the caller computed
-    # it, and no radius is loaded per candidate.
-    radii = sr.shape[0] > 0
-    ra = sr[a] if radii else 0.0
-    # Unsigned slots and candidates: Numba then skips its negative-index test on every access
-    # (they come from memory, so it cannot prove them >= 0).
-    lo = np.uint64(b0)
-    hi = np.uint64(b1)
-    if mode == FILL:
-        ia = sidx[a]
-        pairs = out_i.shape[0] > 0  # else only the partners, into out_j (grid_half)
-        q = np.uint64(o)
-        for b in range(lo, hi):
-            dx = xa - sp[b, 0]
-            dy = ya - sp[b, 1]
-            dz = za - sp[b, 2]
-            rr = ra + sr[b] + extra if radii else extra
-            if dx * dx + dy * dy + dz * dz < rr * rr:
-                jb = sidx[b]
-                if pairs:
-                    out_i[q] = min(ia, jb)
-                    out_j[q] = max(ia, jb)
-                else:
-                    out_j[q] = jb
-                q += np.uint64(1)
-        o = np.int64(q)
-    else:
-        for b in range(lo, hi):
-            dx = xa - sp[b, 0]
-            dy = ya - sp[b, 1]
-            dz = za - sp[b, 2]
-            rr = ra + sr[b] + extra if radii else extra
-            o += np.int64(dx * dx + dy * dy + dz * dz < rr * rr)
-    return o
+    sp[:, n:] = 0.0
+    sidx[n:] = 0
+    if radii:
+        sr[n:] = 0.0
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _run_slots(a, b0, b1, sp, sr, extra, out, o, cap):
-    """_run's test, storing every candidate's sorted slot into out[min(o, cap)] and advancing
-    o on a hit, branch-free: a's own block of slots, complete while fewer hits than the block
-    holds (the caller checks)."""
-    xa = sp[a, 0]
-    ya = sp[a, 1]
-    za = sp[a, 2]
-    radii = sr.shape[0] > 0  # see _run
-    ra = sr[a] if radii else 0.0
-    lo = np.uint64(b0)
+def _run(xa, ya, za, ra, ia, b0, b1, sp, sr, sidx, extra, rr, fill, out_i, out_j, o):
+    """Test sorted particle (xa, ya, za, ra) against the sorted slots [b0, b1), LANES at a
+    time (simd). Counting (not fill): returns o + its hits. Filling: writes them from slot
+    o on, as pairs (min, max) of original indices into out_i, out_j, or with out_i empty
+    only the partners into out_j (grid_half), and returns o + the hits."""
     hi = np.uint64(b1)
     q = np.uint64(o)
-    c = np.uint64(cap)
-    for b in range(lo, hi):
-        dx = xa - sp[b, 0]
-        dy = ya - sp[b, 1]
-        dz = za - sp[b, 2]
-        rr = ra + sr[b] + extra if radii else extra
-        out[min(q, c)] = b  # the sorted slot: _compact looks up the index of hits only
-        q += np.uint64(dx * dx + dy * dy + dz * dz < rr * rr)
+    for b in range(np.uint64(b0), hi, np.uint64(LANES)):
+        # Equal radii (sr empty): rr is the whole ((r + r) + extra)^2; else each candidate's.
+        if sr.shape[0] > 0:
+            m = hit_mask_radii(sp, sr, b, xa, ya, za, ra, extra, hi)
+        else:
+            m = hit_mask(sp, b, xa, ya, za, rr, hi)
+        if fill:
+            if out_i.shape[0] > 0:
+                store_pairs(sidx, b, m, ia, out_i, out_j, q)
+            else:
+                store_partners(sidx, b, m, out_j, q)
+        q += popcount(m)
     return np.int64(q)
 
 
@@ -165,35 +124,17 @@ def _row_run(cstart, nx, ny, nz, x0, x1, ry, rz):
     return cstart[base + x0], cstart[base + x1 + 1]
 
 
-@nb.njit(cache=True, error_model='numpy')
-def _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, mode, out_i, out_j, o):
-    """The five half-shell runs of sorted particle a; returns o + the pairs found. For the
-    sample and the overflowed blocks only (the main pass walks rows, _fill_slots): compiled
-    once, with one copy of the run's loop per mode (Numba compile time)."""
-    k = skey[a]
-    cx = k % nx
-    cy = (k // nx) % ny
-    cz = k // (nx * ny)
-    x0 = max(cx - 1, 0)
-    x1 = min(cx + 1, nx - 1)
-    # Own cell (later particles) and the +x cell: one run; then the rows (dy, dz) = (+1, 0),
-    # (-1, +1), (0, +1), (+1, +1).
-    runs = (a + 1, cstart[k + 2] if cx + 1 < nx else cstart[k + 1],
-            *_row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz),
-            *_row_run(cstart, nx, ny, nz, x0, x1, cy - 1, cz + 1),
-            *_row_run(cstart, nx, ny, nz, x0, x1, cy, cz + 1),
-            *_row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz + 1))
-    for r in range(5):
-        o = _run(a, runs[2 * r], runs[2 * r + 1], sp, sr, extra, mode, sidx, out_i, out_j, o)
-    return o
-
-
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def _fill_slots(sp, sr, sidx, cstart, nx, ny, nz, extra, k, buf, cnt):
-    """One pass that tests and writes: the sorted slots of a's partners into its block
-    buf[a k : (a + 1) k] (_run_slots), cnt[a] = its pairs; a block with cnt[a] >= k is incomplete
-    (see _compact). The half shell of _shell, walked by rows of cells (parallel over rows):
-    a cell's runs are found once for all its particles, and no cell index is divided."""
+def _half_shell(sp, sr, sidx, cstart, nx, ny, nz, extra, fill, cnt, offs, out_i, out_j):
+    """One pass over every sorted particle a's half shell, parallel over rows of cells (a
+    cell's runs are found once for all its particles, and no cell index is divided).
+
+    Not fill: cnt[a] = a's pairs. Fill: a's pairs from slot offs[a] on (see _run), in the
+    order of its runs: own cell (later particles) and +x cell, then the rows (dy, dz) =
+    (+1, 0), (-1, +1), (0, +1), (+1, +1). No slot is written by two threads, and the counts
+    fix every slot, so the result does not depend on the thread count."""
+    rr = extra * extra
+    radii = sr.shape[0] > 0
     for row in nb.prange(ny * nz):
         cz = row // ny
         cy = row - cz * ny
@@ -211,48 +152,19 @@ def _fill_slots(sp, sr, sidx, cstart, nx, ny, nz, extra, k, buf, cnt):
                     *_row_run(cstart, nx, ny, nz, x0, x1, cy, cz + 1),
                     *_row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz + 1))
             for a in range(a0, a1):
-                o0 = a * k
-                c = o0 + k - 1
-                o = _run_slots(a, a + 1, hi, sp, sr, extra, buf, o0, c)
+                xa = sp[0, a]
+                ya = sp[1, a]
+                za = sp[2, a]
+                ra = sr[a] if radii else 0.0
+                ia = sidx[a]
+                o0 = offs[a] if fill else 0
+                o = _run(xa, ya, za, ra, ia, a + 1, hi, sp, sr, sidx, extra, rr, fill,
+                         out_i, out_j, o0)
                 for r in range(4):  # one copy of the loop: a quarter of the compile time
-                    o = _run_slots(a, rows[2 * r], rows[2 * r + 1], sp, sr, extra, buf, o, c)
-                cnt[a] = o - o0
-
-
-@nb.njit(cache=True, error_model='numpy')
-def _sample_count(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, stride):
-    """Mean pairs per sorted particle over every stride-th one (a deterministic sample)."""
-    none = np.empty(0, np.int64)
-    total = 0
-    m = 0
-    for a in range(0, sp.shape[0], stride):
-        total += _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, COUNT, none, none, 0)
-        m += 1
-    return total / max(m, 1)
-
-
-@nb.njit(cache=True, parallel=True, error_model='numpy')
-def _compact(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt, offs, out_i, out_j):
-    """Pairs (i < j, original indices) from the slot blocks into slots offs[a] on; a block
-    that overflowed is searched again and written directly (FILL): same pairs, same order.
-    With out_i empty, out_j gets only a's partners (the rows of a's half shell), as in FILL."""
-    half = out_i.shape[0] == 0
-    for a in nb.prange(sp.shape[0]):
-        c = cnt[a]
-        o = offs[a]
-        if c >= k:
-            _shell(a, sp, sr, sidx, skey, cstart, nx, ny, nz, extra, FILL, out_i, out_j, o)
-            continue
-        ia = sidx[a]
-        b0 = a * k
-        if half:
-            for s in range(c):
-                out_j[o + s] = sidx[buf[b0 + s]]
-        else:
-            for s in range(c):
-                jb = sidx[buf[b0 + s]]
-                out_i[o + s] = min(ia, jb)
-                out_j[o + s] = max(ia, jb)
+                    o = _run(xa, ya, za, ra, ia, rows[2 * r], rows[2 * r + 1], sp, sr, sidx,
+                             extra, rr, fill, out_i, out_j, o)
+                if not fill:
+                    cnt[a] = o
 
 
 @nb.njit(cache=True)
@@ -335,11 +247,11 @@ def grid_pairs(p, r, extra, plo, cs, dims, r_equal=-1.0, sort=True):
     Returns:
         (pi, pj) int64, sorted by (i, j) when ``sort``, else in the grid's deterministic order.
     """
-    g = _slot_pass(p, r, extra, plo, cs, dims, r_equal)
-    total = g[-1]
+    g = _sorted_grid(p, r, extra, plo, cs, dims, r_equal)
+    offs, total = _count(g)
     pi = np.empty(total, np.int64)
     pj = np.empty(total, np.int64)
-    _compact(*g[:-1], pi, pj)
+    _half_shell(*g, True, offs[:0], offs, pi, pj)
     if not sort:
         return pi, pj
     si = np.empty(total, np.int64)
@@ -348,46 +260,55 @@ def grid_pairs(p, r, extra, plo, cs, dims, r_equal=-1.0, sort=True):
     return si, sj
 
 
-def _slot_pass(p, r, extra, plo, cs, dims, r_equal):
-    """Sort, gather and the single test pass of grid_pairs: (sp, sr, sidx, skey, cstart, nx,
-    ny, nz, extra, k, buf, cnt, offs, total), with extra the test's (see grid_pairs)."""
+def _sorted_grid(p, r, extra, plo, cs, dims, r_equal):
+    """Cell index, counting sort and gather: (sp, sr, sidx, cstart, nx, ny, nz, extra) with
+    sp (3, n + LANES), sr (n + LANES,) or empty, sidx (n + LANES,) (padding for the vector
+    test's reads past a run's end), extra the test's (see grid_pairs)."""
     n = p.shape[0]
     nx, ny, nz = dims
     ncell = nx * ny * nz
     key = np.empty(n, np.int64)
     _cell_index(p, np.asarray(plo, np.float64), 1.0 / cs, nx, ny, nz, key)
     cstart = np.empty(ncell + 2, np.int64)
-    sidx = np.empty(n, np.int64)
-    sp = np.empty((n, 3), np.float64)
-    skey = np.empty(n, np.int64)
+    sidx = np.empty(n + LANES, np.int64)
+    sp = np.empty((3, n + LANES), np.float64)
     _counting_sort(key, ncell, cstart, sidx)
     if r_equal >= 0.0:
         sr = np.empty(0, np.float64)
         extra = (r_equal + r_equal) + extra  # the brute force's (r_i + r_j) + extra
     else:
-        sr = np.empty(n, np.float64)
-    _gather_sorted(key, p, r if sr.shape[0] else sr, sidx, skey, sp, sr)
-    # Test each candidate once: a's partners go to a block of k slots (k from a sample:
-    # twice the mean plus 8, so blocks rarely overflow; those are searched again).
-    mean = _sample_count(sp, sr, sidx, skey, cstart, nx, ny, nz, extra, max(1, n // 1024))
-    k = int(2.0 * mean) + 8
-    buf = np.empty(n * k, np.int32)
+        sr = np.empty(n + LANES, np.float64)
+    _gather_sorted(p, r if sr.shape[0] else sr, sidx, sp, sr)
+    return sp, sr, sidx, cstart, nx, ny, nz, float(extra)
+
+
+def _count(g):
+    """The counting pass: (offs, total), offs[a] the first slot of sorted particle a's pairs
+    (an exclusive prefix sum of the counts)."""
+    n = g[2].shape[0] - LANES
     cnt = np.empty(n, np.int64)
-    _fill_slots(sp, sr, sidx, cstart, nx, ny, nz, extra, k, buf, cnt)
-    offs = np.zeros(n, np.int64)  # exclusive prefix sum: the first slot of a's pairs
-    np.cumsum(cnt[:-1], out=offs[1:])
-    total = int(offs[-1] + cnt[-1])
-    return sp, sr, sidx, skey, cstart, nx, ny, nz, extra, k, buf, cnt, offs, total
+    _half_shell(*g, False, cnt, cnt[:0], np.empty(0, np.int64), np.empty(0, np.int64))
+    offs = np.zeros(n, np.int64)
+    if n:
+        np.cumsum(cnt[:-1], out=offs[1:])
+        return offs, int(offs[-1] + cnt[-1])
+    return offs, 0
 
 
 def grid_half(p, extra, plo, cs, dims, dtype=np.int64):
     """The half-shell pairs of equal zero-radius points (|p_a - p_b| < extra), by sorted
     slot: (sidx, offs, cnt, hj), the pairs of sorted slot a being (sidx[a], hj[q]) for q in
     [offs[a], offs[a] + cnt[a]), in the order grid_pairs finds them; hj of ``dtype``."""
-    g = _slot_pass(p, np.empty(0), extra, plo, cs, dims, 0.0)
-    hj = np.empty(g[-1], dtype)
-    _compact(*g[:-1], hj[:0], hj)
-    return g[2], g[12], g[11], hj
+    n = p.shape[0]
+    g = _sorted_grid(p, np.empty(0), extra, plo, cs, dims, 0.0)
+    offs, total = _count(g)
+    cnt = np.empty(n, np.int64)
+    if n:
+        cnt[:-1] = offs[1:] - offs[:-1]
+        cnt[-1] = total - offs[-1]
+    hj = np.empty(total, dtype)
+    _half_shell(*g, True, offs[:0], offs, hj[:0], hj)
+    return g[2][:n], offs, cnt, hj
 
 
 def grid_csr(p, r, extra, plo, cs, dims, r_equal=-1.0):
