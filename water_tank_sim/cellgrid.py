@@ -23,8 +23,9 @@
 # depend on the thread count. (The alternative, one pass writing into a block of slots per
 # particle and a compaction, tests each candidate once, but its blocks are fresh pages on
 # every call: ~70-100 MB, ~12 ms to fault in, at 1M. With the vector test a second test
-# costs less.) With equal radii no radius is loaded per candidate. grid_half gives the same
-# pairs by sorted slot (the fluids' rows). The candidate test is the brute force's float
+# costs less.) With equal radii no radius is loaded per candidate. grid_rows gives each
+# particle's whole neighbourhood as a row instead (the fluids' rows), with the same two
+# passes over 27 cells. The candidate test is the brute force's float
 # expression, so the pair set is identical to it. Order: the grid's (deterministic) order,
 # or sorted by (i, j) on request.
 from __future__ import annotations
@@ -97,7 +98,7 @@ def _run(xa, ya, za, ra, ia, b0, b1, sp, sr, sidx, extra, rr, fill, out_i, out_j
     """Test sorted particle (xa, ya, za, ra) against the sorted slots [b0, b1), LANES at a
     time (simd). Counting (not fill): returns o + its hits. Filling: writes them from slot
     o on, as pairs (min, max) of original indices into out_i, out_j, or with out_i empty
-    only the partners into out_j (grid_half), and returns o + the hits."""
+    only the partners into out_j (grid_rows), and returns o + the hits."""
     hi = np.uint64(b1)
     q = np.uint64(o)
     for b in range(np.uint64(b0), hi, np.uint64(LANES)):
@@ -118,7 +119,7 @@ def _run(xa, ya, za, ra, ia, b0, b1, sp, sr, sidx, extra, rr, fill, out_i, out_j
 @nb.njit(cache=True, error_model='numpy', inline='always')
 def _row_run(cstart, nx, ny, nz, x0, x1, ry, rz):
     """Sorted slots [lo, hi) of the cells x0..x1 of row (ry, rz); empty outside the grid."""
-    if ry < 0 or ry >= ny or rz >= nz:
+    if ry < 0 or ry >= ny or rz < 0 or rz >= nz:
         return 0, 0
     base = (rz * ny + ry) * nx
     return cstart[base + x0], cstart[base + x1 + 1]
@@ -295,20 +296,69 @@ def _count(g):
     return offs, 0
 
 
-def grid_half(p, extra, plo, cs, dims, dtype=np.int64):
-    """The half-shell pairs of equal zero-radius points (|p_a - p_b| < extra), by sorted
-    slot: (sidx, offs, cnt, hj), the pairs of sorted slot a being (sidx[a], hj[q]) for q in
-    [offs[a], offs[a] + cnt[a]), in the order grid_pairs finds them; hj of ``dtype``."""
+@nb.njit(cache=True, parallel=True, error_model='numpy')
+def _full_shell(sp, sidx, cstart, nx, ny, nz, rr, fill, cnt, start, out):
+    """Every sorted particle a's whole neighbourhood (27 cells, a itself left out), in slot
+    order: the rows (dz, dy) from (-1, -1) to (+1, +1), each a run of three x-adjacent cells,
+    a's own run split around a. Not fill: cnt[a] = a's neighbours (|p_a - p_b|^2 < rr).
+    Fill: their original indices into out[start[sidx[a]]:] (parallel over rows of cells; no
+    slot is written by two threads)."""
+    no_i = sidx[:0]
+    no_r = np.empty(0, np.float64)
+    for row in nb.prange(ny * nz):
+        cz = row // ny
+        cy = row - cz * ny
+        for cx in range(nx):
+            kc = row * nx + cx
+            a0 = cstart[kc]
+            a1 = cstart[kc + 1]
+            if a0 == a1:
+                continue
+            x0 = max(cx - 1, 0)
+            x1 = min(cx + 1, nx - 1)
+            lo = (*_row_run(cstart, nx, ny, nz, x0, x1, cy - 1, cz - 1),
+                  *_row_run(cstart, nx, ny, nz, x0, x1, cy, cz - 1),
+                  *_row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz - 1),
+                  *_row_run(cstart, nx, ny, nz, x0, x1, cy - 1, cz))
+            own = _row_run(cstart, nx, ny, nz, x0, x1, cy, cz)
+            hi = (*_row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz),
+                  *_row_run(cstart, nx, ny, nz, x0, x1, cy - 1, cz + 1),
+                  *_row_run(cstart, nx, ny, nz, x0, x1, cy, cz + 1),
+                  *_row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz + 1))
+            for a in range(a0, a1):
+                runs = (*lo, own[0], a, a + 1, own[1], *hi)  # a's own run split around a
+                xa = sp[0, a]
+                ya = sp[1, a]
+                za = sp[2, a]
+                ia = sidx[a]
+                o = start[ia] if fill else 0
+                for r in range(10):
+                    o = _run(xa, ya, za, 0.0, ia, runs[2 * r], runs[2 * r + 1], sp, no_r, sidx,
+                             0.0, rr, fill, no_i, out, o)
+                if not fill:
+                    cnt[a] = o
+
+
+def grid_rows(p, extra, plo, cs, dims, dtype=np.int64):
+    """Neighbour rows (CSR) of equal zero-radius points: row i holds every j != i with
+    |p_i - p_j| < extra, in the grid's slot order (deterministic; not ascending).
+
+    Returns:
+        (start (n + 1,) int64, nbr of ``dtype``): row i is nbr[start[i]:start[i + 1]].
+    """
     n = p.shape[0]
-    g = _sorted_grid(p, np.empty(0), extra, plo, cs, dims, 0.0)
-    offs, total = _count(g)
+    sp, _, sidx, cstart, nx, ny, nz, ex = _sorted_grid(p, np.empty(0), extra, plo, cs, dims,
+                                                        0.0)
+    rr = ex * ex  # the octree's (0 + 0 + extra)^2
     cnt = np.empty(n, np.int64)
-    if n:
-        cnt[:-1] = offs[1:] - offs[:-1]
-        cnt[-1] = total - offs[-1]
-    hj = np.empty(total, dtype)
-    _half_shell(*g, True, offs[:0], offs, hj[:0], hj)
-    return g[2][:n], offs, cnt, hj
+    none = np.empty(0, dtype)
+    _full_shell(sp, sidx, cstart, nx, ny, nz, rr, False, cnt, cnt[:0], none)
+    start = np.zeros(n + 1, np.int64)
+    start[1 + sidx[:n]] = cnt
+    np.cumsum(start, out=start)
+    nbr = np.empty(int(start[-1]), dtype)
+    _full_shell(sp, sidx, cstart, nx, ny, nz, rr, True, cnt[:0], start, nbr)
+    return start, nbr
 
 
 def grid_csr(p, r, extra, plo, cs, dims, r_equal=-1.0):
@@ -361,4 +411,4 @@ def spatial_order(p, cell):
     return order
 
 
-__all__ = ['GRID_RADIUS_RATIO', 'grid_dims', 'grid_pairs', 'grid_csr', 'spatial_order']
+__all__ = ['GRID_RADIUS_RATIO', 'grid_dims', 'grid_pairs', 'grid_csr', 'grid_rows', 'spatial_order']

@@ -52,53 +52,31 @@ NO_STOP = np.zeros(1, np.int64)
 
 
 # Neighbour rows (neighbor_rows): the same rows as octree.neighbor_csr(pos, 0.0, n, extra=reach),
-# built for the fluids' equal radii. The pairs come from cellgrid's half shell
-# (cellgrid.grid_half: its cell index, counting sort, gather and single test pass, keeping
-# only j as int32), and the rows from two stable scatters instead of a sort of every row
-# (rows_from_half). Same float test as the octree (no fastmath), so the same pair set.
+# built for the fluids' equal radii. cellgrid.grid_rows writes every particle's whole
+# neighbourhood (27 cells, 8 candidates per vector test) straight into its row, in the grid's
+# slot order, and one stable scatter makes each row ascending (ascending_rows). Ascending
+# rows matter: the passes then read x[j] forwards through memory, and Clavet's passes took
+# 1.2-1.3x as long on rows in slot order. The half-shell pairs and two scatters this replaces
+# took 1.35-1.7x as long at 98k. Same float test as the octree (no fastmath), so the same pair set.
 
 
 @nb.njit(cache=True, parallel=True)
-def rows_from_half(sidx, offs, cnt, hj, n, nblk, start, tmp, nbr):
-    """Full symmetric rows, each ascending, from the half-shell pairs (sidx[a], hj[q]).
+def ascending_rows(start, rows, n, nblk, nbr):
+    """Each row of the symmetric CSR rows (start, rows) in ascending order, into nbr.
 
-    Two stable scatters instead of a sort per row: the pairs into unsorted rows (tmp), then
-    the transpose of those rows (column c visited in ascending order appends c to each of its
-    rows), which leaves every row ascending because the relation is symmetric. Both scatters
-    run in nblk blocks of destination rows (each block reads everything and writes only its
-    own rows, in the same order), so the result does not depend on nblk or the threads.
+    A stable scatter instead of a sort per row: column c visited in ascending order appends
+    c to each row r that holds c (r holds c exactly when c holds r). It runs in nblk blocks of
+    destination rows (each block reads everything and writes only its own rows, in the same
+    order), so the result does not depend on nblk or the threads.
     """
-    start[:] = 0
-    m = sidx.shape[0]
-    for a in range(m):
-        start[sidx[a] + 1] += cnt[a]
-        for q in range(offs[a], offs[a] + cnt[a]):
-            start[hj[q] + 1] += 1
-    for i in range(n):
-        start[i + 1] += start[i]
     fill = start[:n].copy()
     step = (n + nblk - 1) // nblk
     for blk in nb.prange(nblk):
         lo = blk * step
         hi = min(n, lo + step)
-        for a in range(m):
-            i = sidx[a]
-            own = lo <= i < hi
-            for q in range(offs[a], offs[a] + cnt[a]):
-                j = hj[q]
-                if own:
-                    tmp[fill[i]] = j
-                    fill[i] += 1
-                if lo <= j < hi:
-                    tmp[fill[j]] = i
-                    fill[j] += 1
-    fill[:] = start[:n]
-    for blk in nb.prange(nblk):
-        lo = blk * step
-        hi = min(n, lo + step)
         for c in range(n):
             for q in range(start[c], start[c + 1]):
-                r = tmp[q]
+                r = rows[q]
                 if lo <= r < hi:
                     nbr[fill[r]] = c
                     fill[r] += 1
@@ -106,8 +84,8 @@ def rows_from_half(sidx, offs, cnt, hj, n, nblk, start, tmp, nbr):
 
 def neighbor_rows(pos, n, reach):
     """octree.neighbor_csr(pos, 0.0, n, extra=reach), the same rows entry for entry (int32
-    indices), ~1.5x faster (see above). Falls back to the octree when a dense cell grid does
-    not apply (a sparse cloud)."""
+    indices), built as described above. Falls back to the octree when a
+    dense cell grid does not apply (a sparse cloud)."""
     p = np.ascontiguousarray(pos[:n], dtype=np.float64)
     if n < 2 or not (np.isfinite(p).all() and reach > 0.0):
         return octree.neighbor_csr(pos, 0.0, n, extra=reach)
@@ -116,13 +94,9 @@ def neighbor_rows(pos, n, reach):
     if plan is None:
         return octree.neighbor_csr(pos, 0.0, n, extra=reach)
     cs, dims = plan
-    # cellgrid's half shell (octree's test with r = 0: d^2 < (0 + 0 + reach)^2)
-    sidx, offs, cnt, hj = cellgrid.grid_half(p, float(reach), lo, cs, dims, ROW_DTYPE)
-    total = hj.shape[0]
-    start = np.empty(n + 1, np.int64)
-    tmp = np.empty(2 * total, ROW_DTYPE)
-    nbr = np.empty(2 * total, ROW_DTYPE)
-    rows_from_half(sidx, offs, cnt, hj, n, nb.get_num_threads(), start, tmp, nbr)
+    start, rows = cellgrid.grid_rows(p, float(reach), lo, cs, dims, ROW_DTYPE)
+    nbr = np.empty_like(rows)
+    ascending_rows(start, rows, n, nb.get_num_threads(), nbr)
     return start, nbr
 
 
