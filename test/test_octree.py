@@ -334,3 +334,19 @@ def test_near_ties_match_the_brute_force_rounding(equal):
     assert 0.2 * m < ties < 0.8 * m  # a share of the near ties is in, a share out
     lattice = 0.125 * np.stack(np.meshgrid(*[np.arange(8.0)] * 3), -1).reshape(-1, 3)
     assert _check(lattice, np.full(512, 0.0625), 512) == 0  # distance == 2r is not a pair
+
+
+@pytest.mark.parametrize('nch', [1, 2, 3, 7])
+def test_chunked_counting_sort_equals_the_serial_one(nch):
+    """The parallel counting sort (large clouds) gives the serial stable sort's slots and cell
+    starts exactly, for any chunk count: repeated keys, empty cells, n not a multiple."""
+    from water_tank_sim import cellgrid
+    rng = np.random.default_rng(nch)
+    n, ncell = 10_007, 3000
+    key = rng.integers(0, ncell // 2, n) * 2  # every odd cell empty
+    ref_start, ref_idx = np.empty(ncell + 2, np.int64), np.empty(n, np.int64)
+    cellgrid._counting_sort(key, ncell, ref_start, ref_idx)
+    start, idx = np.empty(ncell + 2, np.int64), np.empty(n, np.int64)
+    cellgrid._counting_sort_chunks(key, ncell, start, idx, nch)
+    np.testing.assert_array_equal(start, ref_start)
+    np.testing.assert_array_equal(idx, ref_idx)
