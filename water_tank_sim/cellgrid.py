@@ -25,9 +25,9 @@
 # every call: ~70-100 MB, ~12 ms to fault in, at 1M. With the vector test a second test
 # costs less.) With equal radii no radius is loaded per candidate. grid_rows gives each
 # particle's whole neighbourhood as a row instead (the fluids' rows), with the same two
-# passes over 27 cells. The candidate test is the brute force's float
-# expression, so the pair set is identical to it. Order: the grid's (deterministic) order,
-# or sorted by (i, j) on request.
+# passes over 27 cells. The candidate test is the brute force's float expression, so the
+# pair set is identical to it. Order: the grid's (deterministic) order, or sorted by (i, j)
+# on request.
 from __future__ import annotations
 
 import numba as nb
