@@ -13,7 +13,8 @@ from scipy import integrate
 
 from water_tank_sim import config, octree
 from water_tank_sim.errors import ConfigError
-from water_tank_sim.fluids import FLUID_MODELS, base, clavet, kernels, measures, pbf, water_scenes
+from water_tank_sim.fluids import FLUID_MODELS, base, clavet, kernels, measures, pbf
+from water_tank_sim.scenes import water as water_scenes
 from water_tank_sim.fluids.base import wall_shift
 from water_tank_sim.quaternion import quat_to_axis_angle
 from water_tank_sim.scenes import SCENES

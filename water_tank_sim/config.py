@@ -15,7 +15,7 @@ class ParamSpec:
 
     The node declares one ROS parameter per spec (descriptor, range, description) and the CLI's
     ``--set key=value`` parses through the same table, so defaults live here and nowhere else.
-    Scenes may override defaults (see ``scenes.py``); users override both.
+    Scenes may override defaults (see ``scenes/``); users override both.
     """
 
     name: str
@@ -257,6 +257,11 @@ def coerce(spec: ParamSpec, value: Any) -> Any:
     return out
 
 
+# Scene name -> its overrides of the defaults. scenes.register fills it, and the package's
+# __init__ imports the scenes, so config itself imports nothing else of the package.
+SCENE_DEFAULTS: dict[str, dict[str, Any]] = {}
+
+
 def make_config(values: dict[str, Any] | None = None, *, apply_scene: bool = True) -> Config:
     """Resolve and validate a configuration.
 
@@ -270,8 +275,6 @@ def make_config(values: dict[str, Any] | None = None, *, apply_scene: bool = Tru
     Raises:
         ConfigError: an unknown key, a value out of range, or an inconsistent combination.
     """
-    from .scenes import SCENES  # scenes import config; resolve lazily
-
     values = dict(values or {})
     unknown = sorted(set(values) - set(SPEC_BY_NAME))
     if unknown:
@@ -279,12 +282,12 @@ def make_config(values: dict[str, Any] | None = None, *, apply_scene: bool = Tru
             s.name for s in SPECS)
         raise ConfigError(msg)
     scene = str(values.get('scene', SPEC_BY_NAME['scene'].default))
-    if scene not in SCENES:
-        msg = f'scene={scene!r} is invalid: expected one of {", ".join(SCENES)}'
+    if scene not in SCENE_DEFAULTS:
+        msg = f'scene={scene!r} is invalid: expected one of {", ".join(SCENE_DEFAULTS)}'
         raise ConfigError(msg)
     merged: dict[str, Any] = {s.name: s.default for s in SPECS}
     if apply_scene:
-        merged.update(SCENES[scene].overrides)
+        merged.update(SCENE_DEFAULTS[scene])
     merged.update(values)
     resolved = {name: coerce(SPEC_BY_NAME[name], v) for name, v in merged.items()}
     cfg = Config(**resolved)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time as _time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -13,10 +12,12 @@ import numpy as np
 from . import balls, cellgrid, integrate, octree, permute, walls
 from .config import Config, make_config
 from .errors import ConfigError, InputError
-from .fluids import FLUID_MODELS
+from .fluids.models import FLUID_MODELS
+from .fluids.context import FluidContext
 from .scenes import SCENES
 from .state import ParticleState
 from .tank import DriveStatus, Tank, TankDriver, max_wall_speed
+from .timing import StageTimer
 
 PACKING_LIMIT = 0.6  # a spawn stops when particles would fill more than this of the tank volume
 # Spawned velocities are clamped to this speed [m/s] in their own direction: far above what a
@@ -114,20 +115,37 @@ class Simulator:
     """
 
     def __init__(self, cfg: Config | None = None, **values) -> None:
-        self.cfg = cfg if cfg is not None else make_config(values)
+        self.timer = StageTimer()
+        self._cfg = cfg if cfg is not None else make_config(values)
         self.scene = SCENES[self.cfg.scene]
         self.components = self.scene.components
         self.state = ParticleState(self.cfg.max_particles)
         self.tank = Tank.box(self.cfg.tank_size)
         self.driver = TankDriver(self.tank)
+        self._fluid_ctx = FluidContext(self.state, self.tank, self.cfg, self.timer,
+                                       gravity_on='gravity' in self.components)
         self._contact_state = _ContactArrays(self.cfg.max_particles, len(self.tank.offsets))
         self.substep_passes: list[Callable[[float], None]] = self._assemble()
         self.check_stable(self.cfg)
-        self.stage_time: dict[str, float] = {}
         self.threads: int | None = None  # Numba threads; None: 1 below PARALLEL_MIN, else all
         self.last_drive = DriveStatus()
         self.last_substeps = self.cfg.substeps
         self._reset_run()
+
+    @property
+    def cfg(self) -> Config:
+        """The frozen configuration of this run (a live change replaces it: set_live)."""
+        return self._cfg
+
+    @cfg.setter
+    def cfg(self, cfg: Config) -> None:
+        self._cfg = cfg
+        self._fluid_ctx.cfg = cfg  # the fluid model sees the same config
+
+    @property
+    def stage_time(self) -> dict[str, float]:
+        """Accumulated wall time per stage [s] since the last reset (self.timer's totals)."""
+        return self.timer.totals
 
     # ----------------------------------------------------------------- assembly
     def _assemble(self) -> list[Callable[[float], None]]:
@@ -138,7 +156,7 @@ class Simulator:
         if fluid_names:
             # A fluid model owns the whole substep (predict, solve, walls, velocity update).
             (name,) = fluid_names
-            self.fluid = FLUID_MODELS[name](self)
+            self.fluid = FLUID_MODELS[name](self._fluid_ctx)
             passes_f: list[Callable[[float], None]] = []
             if 'tank_motion' in comps:
                 passes_f.append(self._pass_tank)
@@ -175,7 +193,7 @@ class Simulator:
         self._pending: _PendingSites | None = None
         self._delivered_at = -1  # the tick whose waiting sites were last looked at
         self.spawn_reports: list[SpawnResult] = []  # deliveries of pending sites, for the caller
-        self.stage_time.clear()
+        self.timer.clear()
         if self.fluid is not None:
             self.fluid.reset()
         if self.scene.populate is not None:
@@ -325,16 +343,12 @@ class Simulator:
             a[:n] = a[q]
         self._order = self._order[q]
 
-    def _timed(self, stage: str, t0: float) -> None:
-        self.stage_time[stage] = self.stage_time.get(stage, 0.0) + _time.perf_counter() - t0
-
     def _gz(self) -> float:
         return -self.cfg.gravity if 'gravity' in self.components else 0.0
 
     def _pass_drift(self, h: float) -> None:
-        t0 = _time.perf_counter()
-        integrate.kick_drift(self._w.pos, self._w.vel, self._w.n, self._gz(), h)
-        self._timed('integrate', t0)
+        with self.timer('integrate'):
+            integrate.kick_drift(self._w.pos, self._w.vel, self._w.n, self._gz(), h)
 
     def _pass_tank(self, h: float) -> None:
         self.tank.advance(h)
@@ -348,94 +362,88 @@ class Simulator:
         return 0.1 * self.state.min_radius
 
     def _pass_walls(self, h: float) -> None:
-        t0 = _time.perf_counter()
-        st, tk, cs = self._w, self.tank, self._contact_state
-        reach = math.inf  # the first substep of a tick tests every particle's planes
-        if self._clear_valid:
-            # How far a wall point can have moved (|v| + |omega| R) h in _pass_tank, plus
-            # the drift's g h^2 / 2 (not in |v| h: v is the post-kick velocity); a margin
-            # for round-off.
-            reach = ((self._wall_speed * h + 0.5 * abs(self._gz()) * h * h) * (1 + 1e-6)
-                     + 1e-12)
-        walls.wall_contacts(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
-                            tk.position, tk.velocity, tk.omega, self._gz(), self.cfg.restitution,
-                            self.cfg.friction, self._v_rest(h), self._skin(), h,
-                            cs.wall_target, cs.wall_lam, cs.near, cs.clear, reach)
-        self._contact_moved = 0.0  # what the contact passes move particles by (_pass_clamp)
-        self._timed('walls', t0)
+        with self.timer('walls'):
+            st, tk, cs = self._w, self.tank, self._contact_state
+            reach = math.inf  # the first substep of a tick tests every particle's planes
+            if self._clear_valid:
+                # How far a wall point can have moved (|v| + |omega| R) h in _pass_tank, plus
+                # the drift's g h^2 / 2 (not in |v| h: v is the post-kick velocity); a margin
+                # for round-off.
+                reach = ((self._wall_speed * h + 0.5 * abs(self._gz()) * h * h) * (1 + 1e-6)
+                         + 1e-12)
+            walls.wall_contacts(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
+                                tk.position, tk.velocity, tk.omega, self._gz(), self.cfg.restitution,
+                                self.cfg.friction, self._v_rest(h), self._skin(), h,
+                                cs.wall_target, cs.wall_lam, cs.near, cs.clear, reach)
+            self._contact_moved = 0.0  # what the contact passes move particles by (_pass_clamp)
 
     def _pass_wall_solve(self, h: float) -> None:
-        t0 = _time.perf_counter()
-        st, tk, cs = self._w, self.tank, self._contact_state
-        walls.solve_walls(st.pos, st.vel, st.n, tk.world_normals, tk.position, tk.velocity,
-                          tk.omega, self.cfg.friction, cs.wall_target, cs.wall_lam, cs.near)
-        self._timed('walls', t0)
+        with self.timer('walls'):
+            st, tk, cs = self._w, self.tank, self._contact_state
+            walls.solve_walls(st.pos, st.vel, st.n, tk.world_normals, tk.position, tk.velocity,
+                              tk.omega, self.cfg.friction, cs.wall_target, cs.wall_lam, cs.near)
 
     def _pass_contacts(self, h: float) -> None:
         st, tk, cs, cfg = self._w, self.tank, self._contact_state, self.cfg
         n = st.n
         skin = self._skin()
-        t0 = _time.perf_counter()
-        cand = self._candidates
-        # Verlet list: candidates are searched with a margin and reused across substeps until
-        # some pair's distance may have changed by that margin since the search (a falling
-        # block keeps its list: its pairs' distances have not changed).
-        if (cand is None or cand.n != n
-                or integrate.pair_drift_bound(st.pos, cand.pos_at_build, n) > cand.margin):
-            margin = VERLET_MARGIN * st.min_radius
-            if st is not self.state and (cand is None
-                                         or self.neighbour_builds % REORDER_EVERY == 0):
-                self._reorder(2.0 * st.min_radius + skin + margin)
-            pi, pj = octree.pairs(st.pos, st.radius, n, extra=skin + margin, sort=False)
-            if len(pi) and 'gravity' in self.components:
-                # Solve order: bottom-up along gravity, in layers of half a radius (stable:
-                # deterministic ties).
-                order = balls.height_order(st.pos, pi, pj, 0.5 * st.min_radius)
-                pi, pj = pi[order], pj[order]
-            cand = self._candidates = _Candidates(pi, pj, st.pos[:n].copy(), margin, n)
-            if len(pi):  # the most pairs any particle is in (bounds its moves: _pass_clamp)
-                cand.most_pairs = int((np.bincount(pi, minlength=n)
-                                       + np.bincount(pj, minlength=n)).max())
-            self.neighbour_builds += 1
-        self._timed('neighbours', t0)
-        t0 = _time.perf_counter()
-        cand.ensure_scratch()
-        m, shifted = balls.pair_contacts(st.pos, st.vel, st.radius, st.inv_mass, cand.pi,
-                                         cand.pj, cfg.restitution, cfg.friction,
-                                         self._v_rest(h), skin, h, cand.ci, cand.cj,
-                                         cand.normal, cand.target, cand.lam,
-                                         SPECULATIVE_SPEED * self._v_rest(h))
-        touching = cs.touching[:walls.touching(cs.wall_target, cs.near, n, cs.touching)]
-        balls.solve_contacts(cfg.iterations, m, st.vel, st.pos, st.inv_mass, cand.ci, cand.cj,
-                             cfg.friction, cand.normal, cand.target, cand.lam, touching,
-                             tk.world_normals, tk.position, tk.velocity, tk.omega,
-                             cs.wall_target, cs.wall_lam, self._gz() != 0.0)
-        self._timed('contact_solve', t0)
-        t0 = _time.perf_counter()
-        # Sweep until the worst overlap is below 1 % of the smallest radius: deep stacks need
-        # more sweeps than the velocity solve's iterations (bounded, so a tick always ends).
-        # Over every candidate, not only this substep's contacts: the sweeps lift a stack
-        # that an impact wave compressed, and a lifted ball can be pushed into a neighbour
-        # that was not a contact (a fast pair not yet touching; 0.84 r overlaps in a landing
-        # block before this).
-        _, projected = balls.project_contacts(PROJECTION_MAX_SWEEPS, len(cand.pi), st.pos,
-                                              st.radius, st.inv_mass, cand.pi, cand.pj,
-                                              touching, tk.world_normals, tk.world_offsets,
-                                              0.1 * skin, self._gz() != 0.0)
-        # No particle moved further than its pairs times the largest move per pair (the
-        # touching ones also moved into the walls, but wall_contacts marked them unknown).
-        self._contact_moved = (cand.most_pairs * (shifted + projected) * (1 + 1e-6)
-                               + 1e-12)
-        self._timed('projection', t0)
+        with self.timer('neighbours'):
+            cand = self._candidates
+            # Verlet list: candidates are searched with a margin and reused across substeps until
+            # some pair's distance may have changed by that margin since the search (a falling
+            # block keeps its list: its pairs' distances have not changed).
+            if (cand is None or cand.n != n
+                    or integrate.pair_drift_bound(st.pos, cand.pos_at_build, n) > cand.margin):
+                margin = VERLET_MARGIN * st.min_radius
+                if st is not self.state and (cand is None
+                                             or self.neighbour_builds % REORDER_EVERY == 0):
+                    self._reorder(2.0 * st.min_radius + skin + margin)
+                pi, pj = octree.pairs(st.pos, st.radius, n, extra=skin + margin, sort=False)
+                if len(pi) and 'gravity' in self.components:
+                    # Solve order: bottom-up along gravity, in layers of half a radius (stable:
+                    # deterministic ties).
+                    order = balls.height_order(st.pos, pi, pj, 0.5 * st.min_radius)
+                    pi, pj = pi[order], pj[order]
+                cand = self._candidates = _Candidates(pi, pj, st.pos[:n].copy(), margin, n)
+                if len(pi):  # the most pairs any particle is in (bounds its moves: _pass_clamp)
+                    cand.most_pairs = int((np.bincount(pi, minlength=n)
+                                           + np.bincount(pj, minlength=n)).max())
+                self.neighbour_builds += 1
+        with self.timer('contact_solve'):
+            cand.ensure_scratch()
+            m, shifted = balls.pair_contacts(st.pos, st.vel, st.radius, st.inv_mass, cand.pi,
+                                             cand.pj, cfg.restitution, cfg.friction,
+                                             self._v_rest(h), skin, h, cand.ci, cand.cj,
+                                             cand.normal, cand.target, cand.lam,
+                                             SPECULATIVE_SPEED * self._v_rest(h))
+            touching = cs.touching[:walls.touching(cs.wall_target, cs.near, n, cs.touching)]
+            balls.solve_contacts(cfg.iterations, m, st.vel, st.pos, st.inv_mass, cand.ci, cand.cj,
+                                 cfg.friction, cand.normal, cand.target, cand.lam, touching,
+                                 tk.world_normals, tk.position, tk.velocity, tk.omega,
+                                 cs.wall_target, cs.wall_lam, self._gz() != 0.0)
+        with self.timer('projection'):
+            # Sweep until the worst overlap is below 1 % of the smallest radius: deep stacks need
+            # more sweeps than the velocity solve's iterations (bounded, so a tick always ends).
+            # Over every candidate, not only this substep's contacts: the sweeps lift a stack
+            # that an impact wave compressed, and a lifted ball can be pushed into a neighbour
+            # that was not a contact (a fast pair not yet touching; 0.84 r overlaps in a landing
+            # block before this).
+            _, projected = balls.project_contacts(PROJECTION_MAX_SWEEPS, len(cand.pi), st.pos,
+                                                  st.radius, st.inv_mass, cand.pi, cand.pj,
+                                                  touching, tk.world_normals, tk.world_offsets,
+                                                  0.1 * skin, self._gz() != 0.0)
+            # No particle moved further than its pairs times the largest move per pair (the
+            # touching ones also moved into the walls, but wall_contacts marked them unknown).
+            self._contact_moved = (cand.most_pairs * (shifted + projected) * (1 + 1e-6)
+                                   + 1e-12)
 
     def _pass_clamp(self, h: float) -> None:
-        t0 = _time.perf_counter()
-        st, tk = self._w, self.tank
-        walls.clamp_inside(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
-                           tk.position, tk.velocity, tk.omega, 8, self._contact_state.clear,
-                           self._contact_moved)
-        self._clear_valid = True  # for the next substep's _pass_walls, within this tick
-        self._timed('walls', t0)
+        with self.timer('walls'):
+            st, tk = self._w, self.tank
+            walls.clamp_inside(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
+                               tk.position, tk.velocity, tk.omega, 8, self._contact_state.clear,
+                               self._contact_moved)
+            self._clear_valid = True  # for the next substep's _pass_walls, within this tick
 
     # ----------------------------------------------------------------- spawning
     def _particle_volume(self, r: np.ndarray) -> np.ndarray:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from ..errors import SimError
 
-class BagError(Exception):
+
+class BagError(SimError):
     """A bag cannot be written, read or used; the message says why and what to do."""
 
 

@@ -48,7 +48,7 @@ from .. import integrate, walls
 from . import resolution
 from ..config import SPEC_BY_NAME, make_config
 from ..fluids import measures
-from ..fluids.water_scenes import dam_measures
+from ..scenes.water import dam_measures
 from ..simulator import Simulator
 
 MODELS = ('balls', 'pbf', 'clavet')

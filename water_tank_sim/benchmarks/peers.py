@@ -101,7 +101,7 @@ def dam_case(sim: Any, t0: float, window: float, directory: str) -> dict[str, An
         radius [m], tank (3,) inner size [m], first (3,) lattice centre [m, tank frame], counts
         (3,) lattice points per axis, n their product, pbf_iterations, t0, window, dir.
     """
-    from ..fluids.water_scenes import tank_box
+    from ..scenes.water import tank_box
 
     cfg = sim.cfg
     r = cfg.radius

@@ -18,7 +18,6 @@
 from __future__ import annotations
 
 import math
-import time as _time
 from typing import TYPE_CHECKING
 
 import numba as nb
@@ -32,7 +31,7 @@ from .kernels import (POLY6_NORM, SPIKY_GRAD_NORM, HalfSpace, halfspace_even, ha
                       lattice_offsets, poly6, poly6_np, spiky_grad_over_r)
 
 if TYPE_CHECKING:
-    from ..simulator import Simulator
+    from .context import FluidContext
 
 R_FLOOR = 1e-9  # pair loops floor r at R_FLOOR h (a zero vector at r = 0, no division by 0)
 _NO_CLEAR = np.empty(0)  # clamp_inside records no clearances for the fluid passes
@@ -354,14 +353,14 @@ class FluidModel:
     name = 'fluid'
     wall_union = False  # the walls' density term: the union of their half-spaces (else the sum)
 
-    def __init__(self, sim: Simulator) -> None:
-        self.sim = sim
-        cfg = sim.cfg
+    def __init__(self, ctx: FluidContext) -> None:
+        self.ctx = ctx
+        cfg = ctx.cfg
         self.spacing = 2.0 * cfg.radius
         self.h = cfg.smoothing_ratio * self.spacing
         self.rho0 = cfg.density
         self.mass = self.rho0 * self.spacing ** 3
-        cap = sim.state.capacity
+        cap = ctx.state.capacity
         self.xprev = np.zeros((cap, 3))
         self.dx = np.zeros((cap, 3))
         self.vtmp = np.zeros((cap, 3))
@@ -400,7 +399,7 @@ class FluidModel:
 
     def adopt(self) -> None:
         """Give newly spawned rows the fluid mass rho0 (2 r)^3 (spawn gives sphere masses)."""
-        st = self.sim.state
+        st = self.ctx.state
         if st.n < self._known:
             self._known = 0
         if st.n > self._known:
@@ -420,7 +419,7 @@ class FluidModel:
     def substep(self, dt: float) -> None:
         """One substep of dt seconds: the whole pipeline of this model."""
         self.adopt()
-        if self.sim.state.n == 0:
+        if self.ctx.state.n == 0:
             return
         self._substep(dt)
 
@@ -433,7 +432,7 @@ class FluidModel:
         with lambda = cfg.fluid_cfl (Monaghan 1992, Annu. Rev. Astron. Astrophys. 30, Eq. 4.13;
         lambda = 0.4 in Bender & Koschier 2017, DFSPH, Sec. 5), and the explicit viscosity's
         dt <= 0.125 h^2 / nu (Morris et al. 1997, Eq. 10). inf when neither limits."""
-        cfg = self.sim.cfg
+        cfg = self.ctx.cfg
         out = math.inf
         if cfg.fluid_cfl > 0.0 and speed > 0.0:
             out = cfg.fluid_cfl * self.h / speed
@@ -447,18 +446,14 @@ class FluidModel:
 
     # ------------------------------------------------------------------ helpers
     def _gz(self) -> float:
-        return -self.sim.cfg.gravity if 'gravity' in self.sim.components else 0.0
-
-    def _timed(self, stage: str, t0: float) -> None:
-        self.sim._timed(stage, t0)
+        return self.ctx.gz()
 
     def neighbours(self, skin: float = NEIGHBOUR_SKIN) -> tuple[np.ndarray, np.ndarray]:
         """CSR neighbour rows of the current positions within (1 + skin) h (octree)."""
-        t0 = _time.perf_counter()
-        st = self.sim.state
-        self._nbr = neighbor_rows(st.pos, st.n, self.h * (1.0 + skin))
-        self._nbr_n = -1  # not rows that neighbours_reused() may keep
-        self._timed('neighbours', t0)
+        with self.ctx.timer('neighbours'):
+            st = self.ctx.state
+            self._nbr = neighbor_rows(st.pos, st.n, self.h * (1.0 + skin))
+            self._nbr_n = -1  # not rows that neighbours_reused() may keep
         return self._nbr
 
     def neighbours_reused(self, skin: float, margin: float = 0.0
@@ -475,18 +470,17 @@ class FluidModel:
         bits from a search every substep. With ``margin`` the rows must hold every pair closer
         than (1 + margin) h (rebuilt once pairs may have moved by (skin - margin) h).
         """
-        st = self.sim.state
+        st = self.ctx.state
         n = st.n
         if (self._nbr is not None and n == self._nbr_n and skin == self._nbr_skin
                 and pair_drift_bound(st.pos, self._nbr_pos, n) <= (skin - margin) * self.h):
             return self._nbr
-        t0 = _time.perf_counter()
-        self._nbr = neighbor_rows(st.pos, n, self.h * (1.0 + skin))
-        self._nbr_pos[:n] = st.pos[:n]
-        self._nbr_n = n
-        self._nbr_skin = skin
-        self.neighbour_builds += 1
-        self._timed('neighbours', t0)
+        with self.ctx.timer('neighbours'):
+            self._nbr = neighbor_rows(st.pos, n, self.h * (1.0 + skin))
+            self._nbr_pos[:n] = st.pos[:n]
+            self._nbr_n = n
+            self._nbr_skin = skin
+            self.neighbour_builds += 1
         return self._nbr
 
     def cut_rows(self, skin: float, cut: float
@@ -506,40 +500,38 @@ class FluidModel:
         Returns:
             (start, stop, nbr, recording, keep, kstop).
         """
-        st = self.sim.state
+        st = self.ctx.state
         n = st.n
-        t0 = _time.perf_counter()
-        if (self._cut_n == n and self._cut_of is self._nbr
-                and pair_drift_bound(st.pos, self._cut_pos, n) <= cut * self.h):
-            self._timed('neighbours', t0)
+        with self.ctx.timer('neighbours'):
+            kept = (self._cut_n == n and self._cut_of is self._nbr
+                    and pair_drift_bound(st.pos, self._cut_pos, n) <= cut * self.h)
+        if kept:
             return self._nbr[0], self._cut_stop, self._cut_keep, False, NO_KEEP, NO_STOP
-        self._timed('neighbours', t0)
         start, vnbr = self.neighbours_reused(skin, cut)
-        t0 = _time.perf_counter()
-        if self._cut_keep.shape[0] < vnbr.shape[0] or self._cut_stop.shape[0] != n:
-            self._cut_keep = np.empty(vnbr.shape[0], ROW_DTYPE)
-            self._cut_stop = np.empty(n, np.int64)
-        self._cut_pos[:n] = st.pos[:n]
-        self.row_cuts += 1
-        self._cut_n = n
-        self._cut_of = self._nbr
-        self._timed('neighbours', t0)
+        with self.ctx.timer('neighbours'):
+            if self._cut_keep.shape[0] < vnbr.shape[0] or self._cut_stop.shape[0] != n:
+                self._cut_keep = np.empty(vnbr.shape[0], ROW_DTYPE)
+                self._cut_stop = np.empty(n, np.int64)
+            self._cut_pos[:n] = st.pos[:n]
+            self.row_cuts += 1
+            self._cut_n = n
+            self._cut_of = self._nbr
         return start, start[1:], vnbr, True, self._cut_keep, self._cut_stop
 
     def project(self) -> None:
         """Positions into every wall (radius margin); velocities are left to the model."""
-        st, tk = self.sim.state, self.sim.tank
+        st, tk = self.ctx.state, self.ctx.tank
         walls.project_walls(st.pos, st.radius, st.n, tk.world_normals, tk.world_offsets)
 
     def finish(self) -> None:
         """Final containment of the substep (exact for any convex tank)."""
-        st, tk = self.sim.state, self.sim.tank
+        st, tk = self.ctx.state, self.ctx.tank
         walls.clamp_inside(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
                            tk.position, tk.velocity, tk.omega, 8, _NO_CLEAR, math.inf)
 
     def density(self, start: np.ndarray, nbr: np.ndarray, out: np.ndarray) -> None:
         """Poly6 SPH density (with walls) of the current positions into out [kg/m^3]."""
-        st, tk = self.sim.state, self.sim.tank
+        st, tk = self.ctx.state, self.ctx.tank
         pw = self.poly6_wall
         sph_density(st.pos, st.n, st.mass, start, nbr, tk.world_normals, tk.world_offsets,
                     self.h, self.rho0, pw.F, pw.total, self.shift, self.wall_union, out)
@@ -553,7 +545,7 @@ class FluidModel:
             of a surface seed (see measures: one-sided or sparse neighbourhoods).
         """
         self.adopt()
-        st, tk = self.sim.state, self.sim.tank
+        st, tk = self.ctx.state, self.ctx.tank
         n = st.n
         start, nbr = octree.neighbor_csr(st.pos, 0.0, n, extra=self.h)
         rho = np.empty(n)
@@ -568,7 +560,7 @@ class FluidModel:
 
     def pressure(self) -> np.ndarray:
         """(n,) pressure of the last substep [Pa] (hydrostatic at rest: rho0 g depth)."""
-        return self.pressure_pa[: self.sim.state.n].copy()
+        return self.pressure_pa[: self.ctx.state.n].copy()
 
     def metrics(self) -> dict:
         """Fluid measures merged into Simulator.metrics() (see measures.fluid_metrics)."""
@@ -587,8 +579,8 @@ class FluidModel:
         Args:
             mode: 'depth' or 'speed'; None uses cfg.fluid_color.
         """
-        return measures.colors(self, mode or self.sim.cfg.fluid_color)
+        return measures.colors(self, mode or self.ctx.cfg.fluid_color)
 
     def color_values(self, mode: str | None = None) -> np.ndarray:
         """(n,) float in [0, 1] per particle (the scalar behind colors())."""
-        return measures.color_values(self, mode or self.sim.cfg.fluid_color)
+        return measures.color_values(self, mode or self.ctx.cfg.fluid_color)

@@ -104,7 +104,7 @@
 from __future__ import annotations
 
 import math
-import time as _time
+from typing import TYPE_CHECKING
 
 import numba as nb
 import numpy as np
@@ -113,6 +113,9 @@ from .. import octree
 from . import base
 from .base import FluidModel, wall_shift
 from .kernels import HalfSpace, halfspace_even, halfspace_f, lattice_offsets
+
+if TYPE_CHECKING:
+    from .context import FluidContext
 
 KAPPA_MAX = 0.25   # largest stiffness number (c dt_sub / h)^2 (stable to 0.42, unstable at 0.53)
 MACH_FACTOR = 10.0  # c0 / sqrt(2 g H): sound speed over the largest free-fall speed
@@ -325,9 +328,9 @@ class Clavet(FluidModel):
     name = 'clavet'
     wall_union = True
 
-    def __init__(self, sim) -> None:
-        super().__init__(sim)
-        cap = sim.state.capacity
+    def __init__(self, ctx: FluidContext) -> None:
+        super().__init__(ctx)
+        cap = ctx.state.capacity
         self.rho_hat = np.zeros(cap)
         self.rho_near_hat = np.zeros(cap)
         self.rho_rest = np.full(cap, self.rho0)  # m_j / rho_j of the viscosity: the rest volume
@@ -340,19 +343,19 @@ class Clavet(FluidModel):
         self.w3 = HalfSpace('clavet3', self.h, scale)
         self.shift2 = wall_shift('clavet2', self.spacing, self.h, scale)
         self.shift3 = wall_shift('clavet3', self.spacing, self.h, scale)
-        self.tank_height = float(np.ptp(sim.tank.vertices[:, 2]))
+        self.tank_height = float(np.ptp(ctx.tank.vertices[:, 2]))
         self.rest_iterations = 0  # passes of the last relax_new
         self._relaxed = 0  # rows already relaxed
 
     @property
     def sound_speed(self) -> float:
         """c0 = MACH_FACTOR sqrt(2 g H) [m/s]: the sound speed at fluid_stiffness 1."""
-        g = max(self.sim.cfg.gravity, G_MIN)
+        g = max(self.ctx.cfg.gravity, G_MIN)
         return MACH_FACTOR * math.sqrt(2.0 * g * self.tank_height)
 
     def speed_of_sound(self) -> float:
         """c = sqrt(fluid_stiffness) c0 [m/s] (k is proportional to fluid_stiffness)."""
-        return self.sound_speed * math.sqrt(self.sim.cfg.fluid_stiffness)
+        return self.sound_speed * math.sqrt(self.ctx.cfg.fluid_stiffness)
 
     def reset(self) -> None:
         super().reset()
@@ -368,7 +371,7 @@ class Clavet(FluidModel):
         (spawns from elsewhere); never from a measure, so metrics() does not move particles.
         """
         self.adopt()
-        n = self.sim.state.n
+        n = self.ctx.state.n
         if n < self._relaxed:
             self._relaxed = 0
         if n > self._relaxed:
@@ -382,13 +385,13 @@ class Clavet(FluidModel):
         REST_KAPPA, so independent of c); stops when the energy of the new rows is below REST_TOL
         times their m g H (H the tank height), or after REST_MAX_ITER passes. Returns the passes.
         """
-        st, tk = self.sim.state, self.sim.tank
+        st, tk = self.ctx.state, self.ctx.tank
         n = st.n
         normals, offsets = tk.world_normals, tk.world_offsets
         w2, w3 = self.w2, self.w3
         dt_r = math.sqrt(REST_KAPPA) * self.h / self.speed_of_sound()
         k, k_near, _, _ = self.constants()
-        g = max(self.sim.cfg.gravity, G_MIN)
+        g = max(self.ctx.cfg.gravity, G_MIN)
         allowed = REST_TOL * float(st.mass[first:n].sum()) * g * self.tank_height
         start, nbr = octree.neighbor_csr(st.pos, 0.0, n, extra=self.h * (1.0 + SKIN))
         ref = st.pos[:n].copy()
@@ -428,7 +431,7 @@ class Clavet(FluidModel):
         """
         c = self.speed_of_sound()
         k = 4.0 * c * c / (self.h * self.rho0_hat ** 2)
-        return k, NEAR_RATIO * k, self.sim.cfg.clavet_sigma * c / self.h, BETA / self.h
+        return k, NEAR_RATIO * k, self.ctx.cfg.clavet_sigma * c / self.h, BETA / self.h
 
     def kappa(self, dt_sub: float) -> float:
         """Stiffness number (c dt_sub / h)^2 of a substep of dt_sub seconds."""
@@ -440,63 +443,57 @@ class Clavet(FluidModel):
         return max(1, math.ceil(dt * c / (math.sqrt(KAPPA_MAX) * self.h) - 1e-9))
 
     def _substep(self, dt: float) -> None:
-        st, tk = self.sim.state, self.sim.tank
+        st, tk = self.ctx.state, self.ctx.tank
         n = st.n
-        t0 = _time.perf_counter()
-        self.settle_new()
-        self._timed('settle', t0)
+        with self.ctx.timer('settle'):
+            self.settle_new()
         k, k_near, sigma, beta = self.constants()
-        t0 = _time.perf_counter()
-        base.predict(st.pos, st.vel, self.xprev, n, self._gz(), dt)
-        self.project()
-        self._timed('integrate', t0)
+        with self.ctx.timer('integrate'):
+            base.predict(st.pos, st.vel, self.xprev, n, self._gz(), dt)
+            self.project()
         reach = self.h * (1.0 + CUT)
         if sigma > 0.0 or beta > 0.0:
             start, stop, nbr, rec, keep, kstop = self.cut_rows(SKIN, CUT)
-            t0 = _time.perf_counter()
-            clavet_viscosity(st.pos, st.vel, n, start, stop, nbr, self.h, dt, sigma, beta, rec,
-                             reach * reach, keep, kstop, self.vtmp)
-            # re-predict with the new velocities: x* = x_prev + v dt
-            st.pos[:n] = self.xprev[:n] + self.vtmp[:n] * dt
-            st.vel[:n] = self.vtmp[:n]
-            self.project()
-            self._timed('viscosity', t0)
+            with self.ctx.timer('viscosity'):
+                clavet_viscosity(st.pos, st.vel, n, start, stop, nbr, self.h, dt, sigma, beta, rec,
+                                 reach * reach, keep, kstop, self.vtmp)
+                # re-predict with the new velocities: x* = x_prev + v dt
+                st.pos[:n] = self.xprev[:n] + self.vtmp[:n] * dt
+                st.vel[:n] = self.vtmp[:n]
+                self.project()
         start, stop, nbr, rec, keep, kstop = self.cut_rows(SKIN, CUT)
-        t0 = _time.perf_counter()
-        normals, offsets = tk.world_normals, tk.world_offsets
-        w2, w3 = self.w2, self.w3
-        clavet_density(st.pos, n, start, stop, nbr, normals, offsets, self.h, w2.F, w2.total,
-                       w3.F, w3.total, self.shift2, self.shift3, rec, reach * reach, keep, kstop,
-                       self.rho_hat, self.rho_near_hat)
-        if rec:  # the rows just cut
-            stop, nbr = kstop, keep
-        clavet_relax(st.pos, n, start, stop, nbr, normals, offsets, self.h, dt, k, k_near,
-                     self.rho0_hat, self.rho_near0_hat, self.rho_hat, self.rho_near_hat,
-                     w2.F, w2.total, w2.A, w3.F, w3.total, w3.A, self.shift2, self.shift3,
-                     self.dx)
-        base.add_scaled(st.pos, self.dx, n, 1.0)
-        self.project()
-        base.velocity_from_positions(st.pos, self.xprev, st.vel, n, dt)
-        self._timed('density_solve', t0)
-        nu_dt = self.sim.cfg.viscosity * dt
+        with self.ctx.timer('density_solve'):
+            normals, offsets = tk.world_normals, tk.world_offsets
+            w2, w3 = self.w2, self.w3
+            clavet_density(st.pos, n, start, stop, nbr, normals, offsets, self.h, w2.F, w2.total,
+                           w3.F, w3.total, self.shift2, self.shift3, rec, reach * reach, keep, kstop,
+                           self.rho_hat, self.rho_near_hat)
+            if rec:  # the rows just cut
+                stop, nbr = kstop, keep
+            clavet_relax(st.pos, n, start, stop, nbr, normals, offsets, self.h, dt, k, k_near,
+                         self.rho0_hat, self.rho_near0_hat, self.rho_hat, self.rho_near_hat,
+                         w2.F, w2.total, w2.A, w3.F, w3.total, w3.A, self.shift2, self.shift3,
+                         self.dx)
+            base.add_scaled(st.pos, self.dx, n, 1.0)
+            self.project()
+            base.velocity_from_positions(st.pos, self.xprev, st.vel, n, dt)
+        nu_dt = self.ctx.cfg.viscosity * dt
         if nu_dt > NU_RESOLVED * self.h * self.h:  # physical viscosity, on level-1 rows
-            t0 = _time.perf_counter()
-            vstart, vnbr = self._nbr
-            base.viscous_velocities(st.pos, st.vel, n, st.mass, self.rho_rest, vstart, vnbr,
-                                    self.h, nu_dt, 0.0, 1.0, self.vtmp)
-            st.vel[:n] = self.vtmp[:n]
-            self._timed('viscosity', t0)
-        t0 = _time.perf_counter()
-        p_hat = k * np.maximum(self.rho_hat[:n] - self.rho0_hat, 0.0)
-        pn_hat = k_near * np.maximum(self.rho_near_hat[:n] - self.rho_near0_hat, 0.0)
-        self.pressure_pa[:n] = self.rho0 * self.h * (self.rho0_hat * p_hat / 4.0
-                                                      + self.rho_near0_hat * pn_hat / 6.0)
-        self.finish()
-        self._timed('walls', t0)
+            with self.ctx.timer('viscosity'):
+                vstart, vnbr = self._nbr
+                base.viscous_velocities(st.pos, st.vel, n, st.mass, self.rho_rest, vstart, vnbr,
+                                        self.h, nu_dt, 0.0, 1.0, self.vtmp)
+                st.vel[:n] = self.vtmp[:n]
+        with self.ctx.timer('walls'):
+            p_hat = k * np.maximum(self.rho_hat[:n] - self.rho0_hat, 0.0)
+            pn_hat = k_near * np.maximum(self.rho_near_hat[:n] - self.rho_near0_hat, 0.0)
+            self.pressure_pa[:n] = self.rho0 * self.h * (self.rho0_hat * p_hat / 4.0
+                                                          + self.rho_near0_hat * pn_hat / 6.0)
+            self.finish()
 
     def internal_energy(self) -> float:
         """Phi [J] of the current positions: the energy the pressures store (module header)."""
-        st, tk = self.sim.state, self.sim.tank
+        st, tk = self.ctx.state, self.ctx.tank
         n = st.n
         if n == 0:
             return 0.0

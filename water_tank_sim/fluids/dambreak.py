@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .water_scenes import dam_measures
+from ..scenes.water import dam_measures
 
 if TYPE_CHECKING:
     from ..simulator import Simulator

@@ -48,12 +48,24 @@ SURFACE_TRIM = 1.5   # samples further than this many spacings from the first fi
 STRIP_WIDTH = 2.0    # dam-break strips across the tank width, in particle spacings
 BAND_WIDTH = 2.0     # dam-break column: the band at the back wall, in particle spacings
 
-# Scene name -> extra measures of that scene (water_scenes registers dam_break's).
+# Scene name -> extra measures of that scene (scenes/water.py registers dam_break's).
 SCENE_MEASURES: dict[str, Callable[[FluidModel], dict[str, Any]]] = {}
 
 # Colour maps: (value in [0, 1], R, G, B) stops, linearly interpolated.
 DEPTH_MAP = np.array([[0.0, 190, 235, 255], [0.35, 40, 140, 230], [1.0, 5, 25, 100]])
 SPEED_MAP = np.array([[0.0, 15, 50, 170], [0.5, 40, 190, 235], [1.0, 255, 255, 255]])
+
+
+def tank_com(sim: Any) -> np.ndarray:
+    """Centre of mass of the particles [m, tank frame] (zeros without particles); sim: anything
+    with .state and .tank (a Simulator or a FluidContext)."""
+    st = sim.state
+    n = st.n
+    if n == 0:
+        return np.zeros(3)
+    m = st.mass[:n]
+    com = (m @ st.pos[:n]) / m.sum()
+    return sim.tank.to_tank(com[None])[0]
 
 
 def density_errors(rho: np.ndarray, surface: np.ndarray, rho0: float) -> dict[str, Any]:
@@ -133,8 +145,8 @@ def surface_fit(pos: np.ndarray, spacing: float, normals: np.ndarray | None = No
 
 def fluid_metrics(model: FluidModel) -> dict[str, Any]:
     """The measures every fluid scene reports (keys of `water-tank run --json`)."""
-    sim = model.sim
-    st = sim.state
+    ctx = model.ctx
+    st = ctx.state
     n = st.n
     out: dict[str, Any] = {'volume_m3': float(st.mass[:n].sum() / model.rho0)}
     if n:
@@ -142,9 +154,9 @@ def fluid_metrics(model: FluidModel) -> dict[str, Any]:
     else:
         rho, band = np.zeros(0), np.zeros(0, dtype=bool)
     out.update(density_errors(rho, band, model.rho0))
-    out.update(surface_fit(st.pos[:n], model.spacing, sim.tank.world_normals,
-                           sim.tank.world_offsets, sim.cfg.radius))
-    extra = SCENE_MEASURES.get(sim.cfg.scene)
+    out.update(surface_fit(st.pos[:n], model.spacing, ctx.tank.world_normals,
+                           ctx.tank.world_offsets, ctx.cfg.radius))
+    extra = SCENE_MEASURES.get(ctx.cfg.scene)
     if extra is not None:
         out.update(extra(model))
     return out
@@ -153,13 +165,13 @@ def fluid_metrics(model: FluidModel) -> dict[str, Any]:
 def color_values(model: FluidModel, mode: str) -> np.ndarray:
     """(n,) in [0, 1]: depth below the top of the particle's surface column, over the largest
     depth ('depth'), or speed over sqrt(2 g H) with H the tank height ('speed')."""
-    st = model.sim.state
+    st = model.ctx.state
     n = st.n
     if n == 0:
         return np.zeros(0)
     if mode == 'speed':
-        height = float(np.ptp(model.sim.tank.vertices[:, 2]))
-        vref = np.sqrt(2.0 * max(model.sim.cfg.gravity, 1e-9) * height)
+        height = float(np.ptp(model.ctx.tank.vertices[:, 2]))
+        vref = np.sqrt(2.0 * max(model.ctx.cfg.gravity, 1e-9) * height)
         return np.clip(np.linalg.norm(st.vel[:n], axis=1) / vref, 0.0, 1.0)
     if mode != 'depth':
         msg = f"colour mode {mode!r} is unknown; expected 'depth' or 'speed'"
@@ -191,11 +203,11 @@ def depth_profile(model: FluidModel, bins: int = 4) -> dict[str, np.ndarray]:
         depth_m, density, pressure_pa: (bins,) means per bin, shallowest first; empty arrays
         when there is no surface fit.
     """
-    sim = model.sim
-    st = sim.state
+    ctx = model.ctx
+    st = ctx.state
     n = st.n
-    fit = surface_fit(st.pos[:n], model.spacing, sim.tank.world_normals,
-                      sim.tank.world_offsets, sim.cfg.radius)
+    fit = surface_fit(st.pos[:n], model.spacing, ctx.tank.world_normals,
+                      ctx.tank.world_offsets, ctx.cfg.radius)
     if fit['surface_height_m'] is None or n < bins:
         return {'depth_m': np.zeros(0), 'density': np.zeros(0), 'pressure_pa': np.zeros(0)}
     rho, _ = model.measure_density()

@@ -67,7 +67,7 @@
 from __future__ import annotations
 
 import math
-import time as _time
+from typing import TYPE_CHECKING
 
 import numba as nb
 import numpy as np
@@ -77,6 +77,9 @@ from . import base
 from .base import FluidModel
 from .kernels import (POLY6_NORM, SPIKY_GRAD_NORM, halfspace_even, halfspace_f,
                       lattice_offsets, poly6, poly6_np)
+
+if TYPE_CHECKING:
+    from .context import FluidContext
 
 EPS_REL = 0.01      # constraint force mixing, relative to the rest-lattice denominator
 REFERENCE_DT = 1.0 / 240.0  # [s] the substep cfg.pbf_scorr is given for
@@ -300,9 +303,9 @@ class PBF(FluidModel):
     name = 'pbf'
     wall_union = True
 
-    def __init__(self, sim) -> None:
-        super().__init__(sim)
-        cap = sim.state.capacity
+    def __init__(self, ctx: FluidContext) -> None:
+        super().__init__(ctx)
+        cap = ctx.state.capacity
         self.lam = np.zeros(cap)
         self.lam_sum = np.zeros(cap)
         self.x_old = np.zeros((cap, 3))  # the iterate before (Chebyshev acceleration)
@@ -339,7 +342,7 @@ class PBF(FluidModel):
         faster the smaller the substep.
         """
         self.adopt()
-        n = self.sim.state.n
+        n = self.ctx.state.n
         if n < self._relaxed:
             self._relaxed = 0
         if n > self._relaxed:
@@ -351,7 +354,7 @@ class PBF(FluidModel):
         """Move rows first..n (the others fixed; velocities untouched) by density-constraint
         passes until no particle is compressed by more than ``tol`` (C = rho / rho0 - 1), or
         after ``max_iter`` passes. Returns the passes made."""
-        st, tk = self.sim.state, self.sim.tank
+        st, tk = self.ctx.state, self.ctx.tank
         n = st.n
         if n <= first:
             return 0
@@ -379,70 +382,66 @@ class PBF(FluidModel):
             passes += 1
 
     def _substep(self, dt: float) -> None:
-        st, tk, cfg = self.sim.state, self.sim.tank, self.sim.cfg
+        st, tk, cfg = self.ctx.state, self.ctx.tank, self.ctx.cfg
         n = st.n
-        t0 = _time.perf_counter()
-        self.settle_new()
-        self._timed('settle', t0)
-        t0 = _time.perf_counter()
-        base.predict(st.pos, st.vel, self.xprev, n, self._gz(), dt)
-        self.project()
-        self._timed('integrate', t0)
-        start, nbr = self.neighbours()
-        t0 = _time.perf_counter()
-        pw, sw = self.poly6_wall, self.spiky_wall
-        normals, offsets = tk.world_normals, tk.world_offsets
-        scorr = scorr_multiplier(cfg.pbf_scorr, dt, cfg.pbf_iterations) * self.lambda_ref
-        self.lam_sum[:n] = 0.0
-        rho_cheb = cfg.pbf_chebyshev
-        omega = 1.0
-        it = 0
-        for it in range(1, cfg.pbf_iterations + 1):
-            pbf_lambda(st.pos, n, st.mass, st.inv_mass, start, nbr, normals, offsets, self.h,
-                       self.rho0, self.inv_k, pw.F, pw.total, sw.A, self.shift, self.eps,
-                       self.rho, self.lam)
-            if cfg.pbf_tolerance > 0.0:
-                mean, _ = base.compression_error(self.rho, n, self.rho0)
-                if mean < cfg.pbf_tolerance:
-                    it -= 1
-                    break
-            pbf_delta(st.pos, n, st.mass, st.inv_mass, start, nbr, normals, offsets, self.h,
-                      self.rho0, self.inv_k, pw.F, pw.total, sw.A, self.shift, self.lam, scorr,
-                      self.scorr_w, self.dx)
-            if rho_cheb > 0.0:
-                if it == 1:
-                    self.x_old[:n] = st.pos[:n]
-                omega = chebyshev_omega(it, rho_cheb, omega)
-                chebyshev_step(st.pos, self.dx, self.x_old, n, omega)
-            else:
-                base.add_scaled(st.pos, self.dx, n, 1.0)
-            self.lam_sum[:n] += self.lam[:n]
+        with self.ctx.timer('settle'):
+            self.settle_new()
+        with self.ctx.timer('integrate'):
+            base.predict(st.pos, st.vel, self.xprev, n, self._gz(), dt)
             self.project()
-        self.last_iterations = it
-        self._timed('density_solve', t0)
-        t0 = _time.perf_counter()
-        base.velocity_from_positions(st.pos, self.xprev, st.vel, n, dt)
-        # the density of the last iteration (before its correction): an upper bound of the
-        # error left, without one more pass over the rows
-        self.last_error = base.compression_error(self.rho, n, self.rho0)
-        # physical viscosity (Morris) and the optional XSPH smoothing, one pass; no wall term:
-        # the walls are free-slip
-        nu_dt = cfg.viscosity * dt
-        c = base.xsph_coefficient(cfg.pbf_xsph, dt)
-        if nu_dt > 0.0 or c > 0.0:
-            base.viscous_velocities(st.pos, st.vel, n, st.mass, self.rho, start, nbr, self.h,
-                                    nu_dt, c, self.inv_k, self.vtmp)
-            st.vel[:n] = self.vtmp[:n]
-        self.pressure_pa[:n] = -self.lam_sum[:n] * (self.rho0 * self.inv_k
-                                                    / (self.mass * dt * dt))
-        self.finish()
-        self._timed('viscosity', t0)
+        start, nbr = self.neighbours()
+        with self.ctx.timer('density_solve'):
+            pw, sw = self.poly6_wall, self.spiky_wall
+            normals, offsets = tk.world_normals, tk.world_offsets
+            scorr = scorr_multiplier(cfg.pbf_scorr, dt, cfg.pbf_iterations) * self.lambda_ref
+            self.lam_sum[:n] = 0.0
+            rho_cheb = cfg.pbf_chebyshev
+            omega = 1.0
+            it = 0
+            for it in range(1, cfg.pbf_iterations + 1):
+                pbf_lambda(st.pos, n, st.mass, st.inv_mass, start, nbr, normals, offsets, self.h,
+                           self.rho0, self.inv_k, pw.F, pw.total, sw.A, self.shift, self.eps,
+                           self.rho, self.lam)
+                if cfg.pbf_tolerance > 0.0:
+                    mean, _ = base.compression_error(self.rho, n, self.rho0)
+                    if mean < cfg.pbf_tolerance:
+                        it -= 1
+                        break
+                pbf_delta(st.pos, n, st.mass, st.inv_mass, start, nbr, normals, offsets, self.h,
+                          self.rho0, self.inv_k, pw.F, pw.total, sw.A, self.shift, self.lam, scorr,
+                          self.scorr_w, self.dx)
+                if rho_cheb > 0.0:
+                    if it == 1:
+                        self.x_old[:n] = st.pos[:n]
+                    omega = chebyshev_omega(it, rho_cheb, omega)
+                    chebyshev_step(st.pos, self.dx, self.x_old, n, omega)
+                else:
+                    base.add_scaled(st.pos, self.dx, n, 1.0)
+                self.lam_sum[:n] += self.lam[:n]
+                self.project()
+            self.last_iterations = it
+        with self.ctx.timer('viscosity'):
+            base.velocity_from_positions(st.pos, self.xprev, st.vel, n, dt)
+            # the density of the last iteration (before its correction): an upper bound of the
+            # error left, without one more pass over the rows
+            self.last_error = base.compression_error(self.rho, n, self.rho0)
+            # physical viscosity (Morris) and the optional XSPH smoothing, one pass; no wall term:
+            # the walls are free-slip
+            nu_dt = cfg.viscosity * dt
+            c = base.xsph_coefficient(cfg.pbf_xsph, dt)
+            if nu_dt > 0.0 or c > 0.0:
+                base.viscous_velocities(st.pos, st.vel, n, st.mass, self.rho, start, nbr, self.h,
+                                        nu_dt, c, self.inv_k, self.vtmp)
+                st.vel[:n] = self.vtmp[:n]
+            self.pressure_pa[:n] = -self.lam_sum[:n] * (self.rho0 * self.inv_k
+                                                        / (self.mass * dt * dt))
+            self.finish()
 
     def density(self, start: np.ndarray, nbr: np.ndarray, out: np.ndarray) -> None:
         """The solver's density: poly6 with the walls' union, over kernel_sum (so the spawned
         lattice is at rho0) [kg/m^3]."""
         super().density(start, nbr, out)
-        out[: self.sim.state.n] *= self.inv_k
+        out[: self.ctx.state.n] *= self.inv_k
 
     def metrics(self) -> dict:
         out = super().metrics()

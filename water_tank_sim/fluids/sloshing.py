@@ -28,11 +28,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import ConfigError
+from ..scenes.water import SLOSH_HOLD
+from .measures import tank_com
 
 if TYPE_CHECKING:
     from ..simulator import Simulator
 
-SLOSH_HOLD = 0.25  # [s] from the tilt command to the level command
 # [s] after the level command before the fit window opens (the 2 rad/s slew back of a few
 # degrees takes a few ticks; the fit needs the tank at rest).
 SETTLE_AFTER_LEVEL = 0.1
@@ -113,17 +114,6 @@ def fit_damped_cosine(t: np.ndarray, x: np.ndarray, omega_guess: float) -> dict[
             'omega_d': float(wd), 'period_s': float(2 * math.pi / wd), 'phase': float(phase),
             'offset': float(offset), 'rms_residual': math.sqrt(res),
             'fit_quality': 1.0 - res / var if var > 0 else 0.0}
-
-
-def tank_com(sim: Simulator) -> np.ndarray:
-    """Centre of mass of the particles [m, tank frame] (zeros without particles)."""
-    st = sim.state
-    n = st.n
-    if n == 0:
-        return np.zeros(3)
-    m = st.mass[:n]
-    com = (m @ st.pos[:n]) / m.sum()
-    return sim.tank.to_tank(com[None])[0]
 
 
 def water_depth(sim: Simulator) -> float:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from ..errors import SimError
 
-class RenderError(Exception):
+
+class RenderError(SimError):
     """A picture cannot be made: say why and what to do (bad option, empty bag, bad output)."""
 
 

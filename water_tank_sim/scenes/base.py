@@ -1,4 +1,4 @@
-"""Declarative scenes: which components run, default overrides, and how a scene is populated."""
+"""What a scene is (components, default overrides, how it starts) and the scene registry."""
 
 from __future__ import annotations
 
@@ -6,8 +6,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from ..config import SCENE_DEFAULTS
+
 if TYPE_CHECKING:
-    from .simulator import Simulator
+    from ..simulator import Simulator
 
 # The components a scene may declare. What a scene does not declare is not allocated, not built
 # and not run (e.g. without 'contacts' the octree is never built).
@@ -44,46 +46,15 @@ class Scene:
     on_tick: Callable[[Simulator], None] | None = None
 
 
-def _drop_block(sim: Simulator) -> None:
-    sim.spawn_block()
-
-
 SCENES: dict[str, Scene] = {}
 
 
 def register(scene: Scene) -> Scene:
-    """Add a scene to the registry (fluid scenes register themselves the same way)."""
+    """Add a scene to the registry and its overrides to config.SCENE_DEFAULTS."""
     unknown = set(scene.components) - set(COMPONENTS)
     if unknown:
         msg = f'scene {scene.name}: unknown components {sorted(unknown)}'
         raise ValueError(msg)
     SCENES[scene.name] = scene
+    SCENE_DEFAULTS[scene.name] = scene.overrides
     return scene
-
-
-register(Scene(
-    name='cube_drop',
-    description='a 10x10x10 block of balls dropped into the 1 m cube; spawn adds another block',
-    components=('gravity', 'walls', 'contacts', 'tank_motion'),
-    overrides={},
-    populate=_drop_block,
-))
-
-register(Scene(
-    name='large_emitter',
-    description='large balls from a single nozzle, one every emit_interval',
-    components=('gravity', 'walls', 'contacts', 'emitter', 'tank_motion'),
-    overrides={'radius': 0.06, 'block': (3.0, 3.0, 3.0), 'restitution': 0.6,
-               'emit_max': 150, 'emit_interval': 0.25, 'max_particles': 2000},
-    populate=None,
-))
-
-register(Scene(
-    name='rain',
-    description='non-interacting particles bouncing off the walls (no octree is built)',
-    components=('gravity', 'walls', 'tank_motion'),
-    overrides={'restitution': 0.9, 'friction': 0.0},
-    populate=_drop_block,
-))
-
-from .fluids import water_scenes  # noqa: E402,F401  (registers the water scenes)

@@ -2,7 +2,7 @@
 
 # Every scene places water as a simple cubic lattice of spacing d = 2 r: as many whole d^3
 # cells as fit in the water region, the first centres r from the walls, so the volume is
-# n d^3 and the lattice starts at the rest density (see base.py); the defaults are sized so the
+# n d^3 and the lattice starts at the rest density (see fluids/base.py); the defaults are sized so the
 # cells fill the regions exactly. The jitter is seeded (sim.rng): same seed, same run.
 # Scene events (the tilt command, the nozzle) run through Scene.on_tick at the start of a tick.
 
@@ -14,14 +14,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import ConfigError
+from ..fluids import measures
+from ..fluids.measures import tank_com
 from ..quaternion import quat_from_axis_angle
-from ..scenes import Scene, register
-from . import measures
-from .sloshing import SLOSH_HOLD, tank_com
+from .base import Scene, register
 
 if TYPE_CHECKING:
+    from ..fluids.base import FluidModel
     from ..simulator import Simulator
-    from .base import FluidModel
+
+SLOSH_HOLD = 0.25  # [s] slosh scenes: from the tilt command to the level command
 
 
 def tank_box(sim: Simulator) -> tuple[np.ndarray, np.ndarray]:
@@ -144,10 +146,10 @@ def dam_measures(model: FluidModel) -> dict[str, Any]:
     """Surge front and column height of the dam break [m, tank frame, from the -x wall / floor]:
     medians over strips across the tank width (measures.dam_break_extents). At t = 0 they are
     a and 2a."""
-    sim = model.sim
-    n = sim.state.n
-    lo, hi = tank_box(sim)
-    return measures.dam_break_extents(sim.tank.to_tank(sim.state.pos[:n]), lo, hi,
+    ctx = model.ctx
+    n = ctx.state.n
+    lo, hi = tank_box(ctx)
+    return measures.dam_break_extents(ctx.tank.to_tank(ctx.state.pos[:n]), lo, hi,
                                       model.spacing)
 
 
@@ -200,7 +202,7 @@ for _suffix in ('', '_clavet'):
 
 # ----------------------------------------------------------------------- slosh (sloshing.py)
 def slosh_event(sim: Simulator) -> None:
-    """At cfg.tilt_time, command cfg.tilt_angle about tank y; sloshing.SLOSH_HOLD later, level
+    """At cfg.tilt_time, command cfg.tilt_angle about tank y; SLOSH_HOLD later, level
     (both through the orientation input, as the tilt scene)."""
     cfg = sim.cfg
     if sim.tick == int(round(cfg.tilt_time * cfg.rate_hz)):
@@ -212,7 +214,7 @@ def slosh_event(sim: Simulator) -> None:
 
 def slosh_measures(model: FluidModel) -> dict[str, Any]:
     """com_x_m: the water's centre of mass along tank x [m, tank frame] (the sloshing signal)."""
-    return {'com_x_m': float(tank_com(model.sim)[0])}
+    return {'com_x_m': float(tank_com(model.ctx)[0])}
 
 
 for _model, _suffix in (('pbf', ''), ('clavet', '_clavet')):
