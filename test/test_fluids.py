@@ -13,9 +13,9 @@ from scipy import integrate
 
 from water_tank_sim import config, octree
 from water_tank_sim.errors import ConfigError
-from water_tank_sim.fluids import FLUID_MODELS, base, clavet, kernels, measures, pbf
-from water_tank_sim.scenes import water as water_scenes
+from water_tank_sim.fluids import FLUID_MODELS, clavet, kernels, measures, pbf
 from water_tank_sim.fluids.base import wall_shift
+from water_tank_sim.scenes import water as water_scenes
 from water_tank_sim.quaternion import quat_to_axis_angle
 from water_tank_sim.scenes import SCENES
 from water_tank_sim.simulator import Simulator
@@ -406,20 +406,17 @@ def test_clavet_displacements_are_the_energy_gradient():
     pts = lo + np.random.default_rng(1).uniform(0.0, 2.5 * D, (40, 3))  # ~1.7x compressed
     sim.spawn(pts)
     f.adopt()                      # masses only: the cluster stays jammed
-    st, tk = sim.state, sim.tank
+    st = sim.state
     n = st.n
     assert f.internal_energy() > 0.0
     start, nbr = octree.neighbor_csr(st.pos, 0.0, n, extra=f.h)
-    w2, w3 = f.w2, f.w3
     k, k_near, _, _ = f.constants()
-    clavet.clavet_density(st.pos, n, start, start[1:], nbr, tk.world_normals, tk.world_offsets,
-                          f.h, w2.F, w2.total, w3.F, w3.total, f.shift2, f.shift3, False, 0.0,
-                          base.NO_KEEP, base.NO_STOP, f.rho_hat, f.rho_near_hat)
+    rows = clavet.Rows(start=start, stop=start[1:], nbr=nbr)
+    clavet.clavet_density(st.pos, n, rows, f.walls(), f.h, clavet.NO_CUT, f.rho_hat,
+                          f.rho_near_hat)
     dx = np.zeros((st.capacity, 3))
-    clavet.clavet_relax(st.pos, n, start, start[1:], nbr, tk.world_normals, tk.world_offsets,
-                        f.h, 1.0, k,
-                        k_near, f.rho0_hat, f.rho_near0_hat, f.rho_hat, f.rho_near_hat, w2.F,
-                        w2.total, w2.A, w3.F, w3.total, w3.A, f.shift2, f.shift3, dx)
+    clavet.clavet_relax(st.pos, n, rows, f.walls(), f.h, 1.0, f.stiffness(k, k_near),
+                        f.rho_hat, f.rho_near_hat, dx)
     eps = 1e-7
     for i in (0, 7, 19):
         for a in range(3):

@@ -177,11 +177,11 @@ def test_wall_clearance_skips_are_exact(scene, reorder, elastic, monkeypatch):
             true = true_clearance(pos, radius, n, normals, offsets)
             seen['not_a_bound'] += int(np.count_nonzero(clear[:n] > true))
 
-        def walls_spy(*a):
-            pos, vel, radius, n, normals, offsets = a[:6]
-            skin, h, clear, reach = a[13], a[14], a[-2], a[-1]
+        def walls_spy(pos, vel, radius, n, tank, params, scratch, reach):
+            normals, offsets = tank.normals, tank.offsets
+            skin, h, clear = params.skin, params.h, scratch.clear
             if not use_clear:
-                a = a[:-1] + (np.inf,)
+                reach = np.inf
             elif np.isfinite(reach):
                 true = true_clearance(pos, radius, n, normals, offsets)
                 drift = np.abs(vel[:n]).sum(axis=1) * h
@@ -191,16 +191,15 @@ def test_wall_clearance_skips_are_exact(scene, reorder, elastic, monkeypatch):
                 seen['walls_wrong'] += int(np.count_nonzero(skip & (true < skin)))
                 seen['without_reach'] += int(np.count_nonzero(
                     (clear[:n] - drift >= skin) & (true < skin)))
-            out = wall_contacts(*a)
+            out = wall_contacts(pos, vel, radius, n, tank, params, scratch, reach)
             if use_clear:
                 check_bound(pos, radius, n, normals, offsets, clear)
             return out
 
-        def clamp_spy(*a):
-            pos, vel, radius, n, normals, offsets = a[:6]
-            clear, moved = a[-2], a[-1]
+        def clamp_spy(pos, vel, radius, n, tank, sweeps, clear, moved):
+            normals, offsets = tank.normals, tank.offsets
             if not use_clear:
-                a = a[:-2] + (np.empty(0), np.inf)
+                clear, moved = np.empty(0), np.inf
             elif clear.shape[0]:
                 true = true_clearance(pos, radius, n, normals, offsets)
                 skip = clear[:n] - moved >= 0.0
@@ -209,7 +208,7 @@ def test_wall_clearance_skips_are_exact(scene, reorder, elastic, monkeypatch):
                 seen['clamp_wrong'] += int(np.count_nonzero(skip & (true < 0.0)))
                 seen['clamp_moved'] += moved > 1e-9
                 seen['clamp_pushed'] += int(np.count_nonzero(true < 0.0))
-            out = clamp_inside(*a)
+            out = clamp_inside(pos, vel, radius, n, tank, sweeps, clear, moved)
             if use_clear and clear.shape[0]:
                 check_bound(pos, radius, n, normals, offsets, clear)
             return out
@@ -279,10 +278,12 @@ def test_speculative_contacts_only_where_the_gap_can_close():
     def contacts(gap, v_approach):
         pos = np.array([[0.0, 0.0, 0.0], [(2.0 + gap) * r, 0.0, 0.0]])
         vel = np.array([[v_approach, 0.0, 0.0], [0.0, 0.0, 0.0]])
-        out = [np.empty(1, np.int64), np.empty(1, np.int64), np.empty((1, 3)), np.empty(1),
-               np.empty(1)]
-        return balls.pair_contacts(pos, vel, rad, inv_mass, np.array([0]), np.array([1]),
-                                   0.5, 0.3, v_rest, 0.1 * r, h, *out, 2 * v_rest)[0]
+        out = balls.Contacts(ci=np.empty(1, np.int64), cj=np.empty(1, np.int64),
+                             normal=np.empty((1, 3)), target=np.empty(1), lam=np.empty(1))
+        params = balls.ContactParams(restitution=0.5, friction=0.3, v_rest=v_rest,
+                                     skin=0.1 * r, h=h, v_spec=2 * v_rest)
+        return balls.pair_contacts(balls.Spheres(pos, vel, rad, inv_mass), np.array([0]),
+                                   np.array([1]), params, out)[0]
 
     assert contacts(0.04, 0.0) == 0
     assert contacts(0.005, 0.0) == 1
@@ -503,3 +504,28 @@ def test_ordinary_commands_round_as_the_plain_formulas():
     q = np.array([0.1, 0.2, 0.3, 0.9])
     driver.set_target_orientation(q)
     assert np.array_equal(driver.target, q / float(np.linalg.norm(q)))
+
+
+def test_wall_kernels_write_through_their_bundles():
+    """The parallel wall kernels write into the arrays of the named tuples they take (Numba
+    0.6x drops writes to arrays tuple-unpacked inside a parallel function; the kernels read
+    the fields by name)."""
+    from water_tank_sim import walls
+    from water_tank_sim.tank import Tank
+
+    tk = Tank.box((1.0, 1.0, 1.0))
+    n = 3
+    pos = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -0.495], [0.2, 0.1, 0.0]])
+    vel = np.zeros((n, 3))
+    rad = np.full(n, 0.01)
+    sc = walls.WallScratch(target=np.empty((n, 6)), lam=np.ones((n, 6)),
+                           near=np.zeros(n, np.uint8), clear=np.full(n, -np.inf))
+    params = walls.WallParams(gz=-9.81, restitution=0.5, friction=0.2, v_rest=0.04, skin=0.01,
+                              h=1.0 / 240)
+    walls.wall_contacts(pos, vel, rad, n, tk.walls(), params, sc, np.inf)
+    np.testing.assert_allclose(sc.clear[[0, 2]], [0.49, 0.29])
+    assert list(sc.near) == [0, 1, 0] and sc.clear[1] == -np.inf
+    assert np.all(sc.lam[1] == 0.0)
+    vel[1, 2] = -1.0
+    walls.solve_walls(pos, vel, n, tk.walls(), 0.2, sc)
+    assert vel[1, 2] > -1.0  # the floor constraint acted

@@ -23,6 +23,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba as nb
 import numpy as np
 
@@ -31,6 +33,40 @@ from .walls import project_wall_particle, solve_wall_particle
 # Fused multiply-adds only (no reassociation, no NaN/inf assumptions): shorter dependency
 # chains in the serial sweeps; results stay deterministic on a machine.
 FMA = {'contract'}
+
+
+class Spheres(NamedTuple):
+    """The particle arrays the contact kernels read and update (the state or its working
+    copies): pos, vel (cap, 3) [m, m/s, world]; radius, inv_mass (cap,) [m, 1/kg]."""
+
+    pos: np.ndarray
+    vel: np.ndarray
+    radius: np.ndarray
+    inv_mass: np.ndarray
+
+
+class Contacts(NamedTuple):
+    """The contacts of a substep (pair_contacts writes rows [0, m)): ci, cj (P,) int64
+    particle indices; normal (P, 3): unit normal i -> j; target (P,) [m/s]: minimum relative
+    normal velocity (v_j - v_i) . n; lam (P,) [m/s]: accumulated impulses."""
+
+    ci: np.ndarray
+    cj: np.ndarray
+    normal: np.ndarray
+    target: np.ndarray
+    lam: np.ndarray
+
+
+class ContactParams(NamedTuple):
+    """The scalars of pair_contacts: restitution e, friction mu, v_rest [m/s] (resting
+    threshold), skin [m], h [s] (substep), v_spec [m/s] (speculative margin, see there)."""
+
+    restitution: float
+    friction: float
+    v_rest: float
+    skin: float
+    h: float
+    v_spec: float
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
@@ -56,28 +92,40 @@ def _dist2(pos, i, j):
 
 
 @nb.njit(cache=True, error_model='numpy', fastmath=FMA)
-def pair_contacts(pos, vel, radius, inv_mass, pi, pj, e, mu, v_rest, skin, h, ci, cj, normal,
-                  target, lam, v_spec):
+def pair_contacts(spheres, pi, pj, params, contacts):
     """Classify candidate pairs after the drift, apply impact shifts, compact the contacts.
 
     Candidates may come from a neighbour list built earlier with a larger search radius
     (reused across substeps); only pairs that are a contact now are kept.
 
     Args:
-        pos, vel (cap, 3), radius, inv_mass (cap,): state (pos updated by impact shifts).
+        spheres: Spheres (pos updated by impact shifts, vel by impacts).
         pi, pj (P,) int64: candidate pairs, i < j, in a deterministic order.
-        e: restitution; mu: friction; v_rest [m/s]: resting threshold; skin [m]; h [s].
-        v_spec [m/s]: a slow pair within the skin is a speculative contact only if it could
-            close its gap within the substep at its approach speed plus v_spec (a resting
-            pile's side neighbours, 4 % apart, are not: ~80 % of its contacts, never active).
-        ci, cj (P,) out: the contacts' particle indices, in candidate order.
-        normal (P, 3) out: unit normal i -> j; target (P,) out: minimum relative normal
-        velocity (v_j - v_i) . n; lam (P,) out: zeroed accumulated impulses.
+        params: ContactParams (e, mu, v_rest, skin, h, v_spec). A slow pair within the skin
+            is a speculative contact only if it could close its gap within the substep at its
+            approach speed plus v_spec (a resting pile's side neighbours, 4 % apart, are not:
+            ~80 % of its contacts, never active).
+        contacts: Contacts, out: ci, cj in candidate order, normal, target, lam zeroed.
 
     Returns:
         (m, shifted): the number of contacts m (rows [0, m) of the outputs are valid), and the
         largest distance an impact moved a particle [m] (0 without impacts).
     """
+    pos = spheres.pos
+    vel = spheres.vel
+    radius = spheres.radius
+    inv_mass = spheres.inv_mass
+    e = params.restitution
+    mu = params.friction
+    v_rest = params.v_rest
+    skin = params.skin
+    h = params.h
+    v_spec = params.v_spec
+    ci = contacts.ci
+    cj = contacts.cj
+    normal = contacts.normal
+    target = contacts.target
+    lam = contacts.lam
     m = 0
     shifted = 0.0
     for p in range(pi.shape[0]):
@@ -215,10 +263,12 @@ def _solve_pair(p, vel, inv_mass, ci, cj, mu, normal, target, lam, shock):
 
 
 @nb.njit(cache=True, error_model='numpy', fastmath=FMA)
-def solve_contacts(iterations, m, vel, pos, inv_mass, ci, cj, mu, normal, target, lam,
-                   wall_particles, wall_normals, tank_pos, tank_vel, omega, wall_target,
-                   wall_lam, shock):
+def solve_contacts(iterations, m, spheres, mu, contacts, wall_particles, tank, wall, shock):
     """Gauss-Seidel sweeps over the m pair contacts, then the wall contacts, ``iterations`` x.
+
+    spheres: Spheres (vel updated); contacts: Contacts from pair_contacts (lam updated);
+    wall_particles: the particles with a wall contact; tank: tank.TankWalls; wall:
+    walls.WallScratch (target read, lam updated); mu: friction.
 
     Serial in contact order (deterministic). Pair impulses are equal and opposite, so
     momentum is conserved to round-off; walls see the pile's pushes within the same sweep,
@@ -226,6 +276,20 @@ def solve_contacts(iterations, m, vel, pos, inv_mass, ci, cj, mu, normal, target
     shock propagation: it only acts on contacts still pressing together, i.e. a stack resting
     on the floor, whose lower particles the floor supports anyway.
     """
+    pos = spheres.pos
+    vel = spheres.vel
+    inv_mass = spheres.inv_mass
+    ci = contacts.ci
+    cj = contacts.cj
+    normal = contacts.normal
+    target = contacts.target
+    lam = contacts.lam
+    wall_normals = tank.normals
+    tank_pos = tank.position
+    tank_vel = tank.velocity
+    omega = tank.omega
+    wall_target = wall.target
+    wall_lam = wall.lam
     for it in range(iterations + (1 if shock else 0)):
         sh = it == iterations
         # Walls first, then pairs from the bottom up (candidates are sorted by height): one
@@ -238,8 +302,7 @@ def solve_contacts(iterations, m, vel, pos, inv_mass, ci, cj, mu, normal, target
 
 
 @nb.njit(cache=True, error_model='numpy', fastmath=FMA)
-def project_contacts(iterations, m, pos, radius, inv_mass, ci, cj, wall_particles,
-                     wall_normals, wall_offsets, tol, shock):
+def project_contacts(iterations, m, spheres, ci, cj, wall_particles, tank, tol, shock):
     """Remove the contacts' overlap by mass-weighted position moves (split impulse).
 
     Velocities are untouched (no kinetic energy injected); mass weighting keeps the centre of
@@ -248,13 +311,19 @@ def project_contacts(iterations, m, pos, radius, inv_mass, ci, cj, wall_particle
     sweep holds the lower particle of each stacked pair fixed (shock propagation, as in
     solve_contacts): a stack that sank by g h^2 / 2 in the drift is lifted off the floor in one
     bottom-up pass, where mass-weighted Gauss-Seidel needs O(layers^2) sweeps (a 27-layer pile
-    never met the tolerance in 64).
+    never met the tolerance in 64). spheres: Spheres (pos updated); ci, cj: the m pairs;
+    tank: tank.TankWalls.
 
     Returns:
         (sweeps, moved): the sweeps done, and a bound of how far any particle moved per pair it
         is in [m]: the sum over the sweeps of the largest overlap corrected (a move is at most
         the pair's overlap).
     """
+    pos = spheres.pos
+    radius = spheres.radius
+    inv_mass = spheres.inv_mass
+    wall_normals = tank.normals
+    wall_offsets = tank.offsets
     moved = 0.0
     for it in range(iterations):
         sh = shock and it == 0

@@ -30,6 +30,8 @@
 # on request.
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba as nb
 import numpy as np
 
@@ -123,12 +125,34 @@ def _gather_sorted(p, r, sidx, sp, sr):
         sr[n:] = 0.0
 
 
+class SortedGrid(NamedTuple):
+    """Particles gathered in cell order (_sorted_grid): sp (3, n + LANES) positions [m], sr
+    (n + LANES,) radii [m] or empty (equal radii), sidx (n + LANES,) original indices, cstart
+    (ncell + 2,) each cell's first slot, and the grid's dims nx, ny, nz."""
+
+    sp: np.ndarray
+    sr: np.ndarray
+    sidx: np.ndarray
+    cstart: np.ndarray
+    nx: int
+    ny: int
+    nz: int
+
+
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _run(xa, ya, za, ra, ia, b0, b1, sp, sr, sidx, extra, rr, fill, out_i, out_j, o):
-    """Test sorted particle (xa, ya, za, ra) against the sorted slots [b0, b1), LANES at a
-    time (simd). Counting (not fill): returns o + its hits. Filling: writes them from slot
+def _run(a, b0, b1, g, extra, rr, fill, out_i, out_j, o):
+    """Test sorted particle a of the SortedGrid g against the sorted slots [b0, b1), LANES at
+    a time (simd). Counting (not fill): returns o + its hits. Filling: writes them from slot
     o on, as pairs (min, max) of original indices into out_i, out_j, or with out_i empty
     only the partners into out_j (grid_rows), and returns o + the hits."""
+    sp = g.sp
+    sr = g.sr
+    sidx = g.sidx
+    xa = sp[0, a]
+    ya = sp[1, a]
+    za = sp[2, a]
+    ra = sr[a] if sr.shape[0] > 0 else 0.0
+    ia = sidx[a]
     hi = np.uint64(b1)
     q = np.uint64(o)
     for b in range(np.uint64(b0), hi, np.uint64(LANES)):
@@ -156,16 +180,19 @@ def _row_run(cstart, nx, ny, nz, x0, x1, ry, rz):
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def _half_shell(sp, sr, sidx, cstart, nx, ny, nz, extra, fill, cnt, offs, out_i, out_j):
+def _half_shell(g, extra, fill, cnt, offs, out_i, out_j):
     """One pass over every sorted particle a's half shell, parallel over rows of cells (a
     cell's runs are found once for all its particles, and no cell index is divided).
 
     Not fill: cnt[a] = a's pairs. Fill: a's pairs from slot offs[a] on (see _run), in the
     order of its runs: own cell (later particles) and +x cell, then the rows (dy, dz) =
     (+1, 0), (-1, +1), (0, +1), (+1, +1). No slot is written by two threads, and the counts
-    fix every slot, so the result does not depend on the thread count."""
+    fix every slot, so the result does not depend on the thread count. g: SortedGrid."""
+    cstart = g.cstart
+    nx = g.nx
+    ny = g.ny
+    nz = g.nz
     rr = extra * extra
-    radii = sr.shape[0] > 0
     for row in nb.prange(ny * nz):
         cz = row // ny
         cy = row - cz * ny
@@ -183,17 +210,11 @@ def _half_shell(sp, sr, sidx, cstart, nx, ny, nz, extra, fill, cnt, offs, out_i,
                     *_row_run(cstart, nx, ny, nz, x0, x1, cy, cz + 1),
                     *_row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz + 1))
             for a in range(a0, a1):
-                xa = sp[0, a]
-                ya = sp[1, a]
-                za = sp[2, a]
-                ra = sr[a] if radii else 0.0
-                ia = sidx[a]
                 o0 = offs[a] if fill else 0
-                o = _run(xa, ya, za, ra, ia, a + 1, hi, sp, sr, sidx, extra, rr, fill,
-                         out_i, out_j, o0)
+                o = _run(a, a + 1, hi, g, extra, rr, fill, out_i, out_j, o0)
                 for r in range(4):  # one copy of the loop: a quarter of the compile time
-                    o = _run(xa, ya, za, ra, ia, rows[2 * r], rows[2 * r + 1], sp, sr, sidx,
-                             extra, rr, fill, out_i, out_j, o)
+                    o = _run(a, rows[2 * r], rows[2 * r + 1], g, extra, rr, fill, out_i,
+                             out_j, o)
                 if not fill:
                     cnt[a] = o
 
@@ -283,11 +304,11 @@ def grid_pairs(p, r, extra, plo, cs, dims, r_equal=-1.0, sort=True):
     Returns:
         (pi, pj) int64, sorted by (i, j) when ``sort``, else in the grid's deterministic order.
     """
-    g = _sorted_grid(p, r, extra, plo, cs, dims, r_equal)
-    offs, total = _count(g)
+    g, extra = _sorted_grid(p, r, extra, plo, cs, dims, r_equal)
+    offs, total = _count(g, extra)
     pi = np.empty(total, np.int64)
     pj = np.empty(total, np.int64)
-    _half_shell(*g, True, offs[:0], offs, pi, pj)
+    _half_shell(g, extra, True, offs[:0], offs, pi, pj)
     if not sort:
         return pi, pj
     si = np.empty(total, np.int64)
@@ -297,9 +318,8 @@ def grid_pairs(p, r, extra, plo, cs, dims, r_equal=-1.0, sort=True):
 
 
 def _sorted_grid(p, r, extra, plo, cs, dims, r_equal):
-    """Cell index, counting sort and gather: (sp, sr, sidx, cstart, nx, ny, nz, extra) with
-    sp (3, n + LANES), sr (n + LANES,) or empty, sidx (n + LANES,) (padding for the vector
-    test's reads past a run's end), extra the test's (see grid_pairs)."""
+    """Cell index, counting sort and gather: (SortedGrid, extra), the arrays padded by LANES
+    for the vector test's reads past a run's end, extra the test's (see grid_pairs)."""
     n = p.shape[0]
     nx, ny, nz = dims
     ncell = nx * ny * nz
@@ -319,15 +339,15 @@ def _sorted_grid(p, r, extra, plo, cs, dims, r_equal):
     else:
         sr = np.empty(n + LANES, np.float64)
     _gather_sorted(p, r if sr.shape[0] else sr, sidx, sp, sr)
-    return sp, sr, sidx, cstart, nx, ny, nz, float(extra)
+    return SortedGrid(sp, sr, sidx, cstart, nx, ny, nz), float(extra)
 
 
-def _count(g):
+def _count(g, extra):
     """The counting pass: (offs, total), offs[a] the first slot of sorted particle a's pairs
     (an exclusive prefix sum of the counts)."""
-    n = g[2].shape[0] - LANES
+    n = g.sidx.shape[0] - LANES
     cnt = np.empty(n, np.int64)
-    _half_shell(*g, False, cnt, cnt[:0], np.empty(0, np.int64), np.empty(0, np.int64))
+    _half_shell(g, extra, False, cnt, cnt[:0], np.empty(0, np.int64), np.empty(0, np.int64))
     offs = np.zeros(n, np.int64)
     if n:
         np.cumsum(cnt[:-1], out=offs[1:])
@@ -336,14 +356,18 @@ def _count(g):
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def _full_shell(sp, sidx, cstart, nx, ny, nz, rr, fill, cnt, start, out):
+def _full_shell(g, rr, fill, cnt, start, out):
     """Every sorted particle a's whole neighbourhood (27 cells, a itself left out), in slot
     order: the rows (dz, dy) from (-1, -1) to (+1, +1), each a run of three x-adjacent cells,
     a's own run split around a. Not fill: cnt[a] = a's neighbours (|p_a - p_b|^2 < rr).
     Fill: their original indices into out[start[sidx[a]]:] (parallel over rows of cells; no
-    slot is written by two threads)."""
+    slot is written by two threads). g: SortedGrid of equal radii (g.sr empty)."""
+    sidx = g.sidx
+    cstart = g.cstart
+    nx = g.nx
+    ny = g.ny
+    nz = g.nz
     no_i = sidx[:0]
-    no_r = np.empty(0, np.float64)
     for row in nb.prange(ny * nz):
         cz = row // ny
         cy = row - cz * ny
@@ -366,14 +390,9 @@ def _full_shell(sp, sidx, cstart, nx, ny, nz, rr, fill, cnt, start, out):
                   *_row_run(cstart, nx, ny, nz, x0, x1, cy + 1, cz + 1))
             for a in range(a0, a1):
                 runs = (*lo, own[0], a, a + 1, own[1], *hi)  # a's own run split around a
-                xa = sp[0, a]
-                ya = sp[1, a]
-                za = sp[2, a]
-                ia = sidx[a]
-                o = start[ia] if fill else 0
+                o = start[sidx[a]] if fill else 0
                 for r in range(10):
-                    o = _run(xa, ya, za, 0.0, ia, runs[2 * r], runs[2 * r + 1], sp, no_r, sidx,
-                             0.0, rr, fill, no_i, out, o)
+                    o = _run(a, runs[2 * r], runs[2 * r + 1], g, 0.0, rr, fill, no_i, out, o)
                 if not fill:
                     cnt[a] = o
 
@@ -386,17 +405,16 @@ def grid_rows(p, extra, plo, cs, dims, dtype=np.int64):
         (start (n + 1,) int64, nbr of ``dtype``): row i is nbr[start[i]:start[i + 1]].
     """
     n = p.shape[0]
-    sp, _, sidx, cstart, nx, ny, nz, ex = _sorted_grid(p, np.empty(0), extra, plo, cs, dims,
-                                                        0.0)
+    g, ex = _sorted_grid(p, np.empty(0), extra, plo, cs, dims, 0.0)
     rr = ex * ex  # the octree's (0 + 0 + extra)^2
     cnt = np.empty(n, np.int64)
     none = np.empty(0, dtype)
-    _full_shell(sp, sidx, cstart, nx, ny, nz, rr, False, cnt, cnt[:0], none)
+    _full_shell(g, rr, False, cnt, cnt[:0], none)
     start = np.zeros(n + 1, np.int64)
-    start[1 + sidx[:n]] = cnt
+    start[1 + g.sidx[:n]] = cnt
     np.cumsum(start, out=start)
     nbr = np.empty(int(start[-1]), dtype)
-    _full_shell(sp, sidx, cstart, nx, ny, nz, rr, True, cnt[:0], start, nbr)
+    _full_shell(g, rr, True, cnt[:0], start, nbr)
     return start, nbr
 
 

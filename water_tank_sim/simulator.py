@@ -371,17 +371,16 @@ class Simulator:
                 # for round-off.
                 reach = ((self._wall_speed * h + 0.5 * abs(self._gz()) * h * h) * (1 + 1e-6)
                          + 1e-12)
-            walls.wall_contacts(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
-                                tk.position, tk.velocity, tk.omega, self._gz(), self.cfg.restitution,
-                                self.cfg.friction, self._v_rest(h), self._skin(), h,
-                                cs.wall_target, cs.wall_lam, cs.near, cs.clear, reach)
+            params = walls.WallParams(self._gz(), self.cfg.restitution, self.cfg.friction,
+                                      self._v_rest(h), self._skin(), h)
+            walls.wall_contacts(st.pos, st.vel, st.radius, st.n, tk.walls(), params, cs.walls(),
+                                reach)
             self._contact_moved = 0.0  # what the contact passes move particles by (_pass_clamp)
 
     def _pass_wall_solve(self, h: float) -> None:
         with self.timer('walls'):
             st, tk, cs = self._w, self.tank, self._contact_state
-            walls.solve_walls(st.pos, st.vel, st.n, tk.world_normals, tk.position, tk.velocity,
-                              tk.omega, self.cfg.friction, cs.wall_target, cs.wall_lam, cs.near)
+            walls.solve_walls(st.pos, st.vel, st.n, tk.walls(), self.cfg.friction, cs.walls())
 
     def _pass_contacts(self, h: float) -> None:
         st, tk, cs, cfg = self._w, self.tank, self._contact_state, self.cfg
@@ -411,16 +410,15 @@ class Simulator:
                 self.neighbour_builds += 1
         with self.timer('contact_solve'):
             cand.ensure_scratch()
-            m, shifted = balls.pair_contacts(st.pos, st.vel, st.radius, st.inv_mass, cand.pi,
-                                             cand.pj, cfg.restitution, cfg.friction,
-                                             self._v_rest(h), skin, h, cand.ci, cand.cj,
-                                             cand.normal, cand.target, cand.lam,
-                                             SPECULATIVE_SPEED * self._v_rest(h))
+            spheres = balls.Spheres(st.pos, st.vel, st.radius, st.inv_mass)
+            params = balls.ContactParams(cfg.restitution, cfg.friction, self._v_rest(h), skin, h,
+                                         SPECULATIVE_SPEED * self._v_rest(h))
+            contacts = cand.contacts()
+            m, shifted = balls.pair_contacts(spheres, cand.pi, cand.pj, params, contacts)
             touching = cs.touching[:walls.touching(cs.wall_target, cs.near, n, cs.touching)]
-            balls.solve_contacts(cfg.iterations, m, st.vel, st.pos, st.inv_mass, cand.ci, cand.cj,
-                                 cfg.friction, cand.normal, cand.target, cand.lam, touching,
-                                 tk.world_normals, tk.position, tk.velocity, tk.omega,
-                                 cs.wall_target, cs.wall_lam, self._gz() != 0.0)
+            tank = tk.walls()
+            balls.solve_contacts(cfg.iterations, m, spheres, cfg.friction, contacts, touching,
+                                 tank, cs.walls(), self._gz() != 0.0)
         with self.timer('projection'):
             # Sweep until the worst overlap is below 1 % of the smallest radius: deep stacks need
             # more sweeps than the velocity solve's iterations (bounded, so a tick always ends).
@@ -428,10 +426,9 @@ class Simulator:
             # that an impact wave compressed, and a lifted ball can be pushed into a neighbour
             # that was not a contact (a fast pair not yet touching; 0.84 r overlaps in a landing
             # block before this).
-            _, projected = balls.project_contacts(PROJECTION_MAX_SWEEPS, len(cand.pi), st.pos,
-                                                  st.radius, st.inv_mass, cand.pi, cand.pj,
-                                                  touching, tk.world_normals, tk.world_offsets,
-                                                  0.1 * skin, self._gz() != 0.0)
+            _, projected = balls.project_contacts(PROJECTION_MAX_SWEEPS, len(cand.pi), spheres,
+                                                  cand.pi, cand.pj, touching, tank, 0.1 * skin,
+                                                  self._gz() != 0.0)
             # No particle moved further than its pairs times the largest move per pair (the
             # touching ones also moved into the walls, but wall_contacts marked them unknown).
             self._contact_moved = (cand.most_pairs * (shifted + projected) * (1 + 1e-6)
@@ -440,9 +437,8 @@ class Simulator:
     def _pass_clamp(self, h: float) -> None:
         with self.timer('walls'):
             st, tk = self._w, self.tank
-            walls.clamp_inside(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
-                               tk.position, tk.velocity, tk.omega, 8, self._contact_state.clear,
-                               self._contact_moved)
+            walls.clamp_inside(st.pos, st.vel, st.radius, st.n, tk.walls(), 8,
+                               self._contact_state.clear, self._contact_moved)
             self._clear_valid = True  # for the next substep's _pass_walls, within this tick
 
     # ----------------------------------------------------------------- spawning
@@ -805,6 +801,10 @@ class _Candidates:
             self.target = np.empty(p)
             self.lam = np.empty(p)
 
+    def contacts(self) -> balls.Contacts:
+        """The contact scratch as pair_contacts and solve_contacts take it."""
+        return balls.Contacts(self.ci, self.cj, self.normal, self.target, self.lam)
+
 
 class _Work:
     """Working copies of the particle arrays in the solver's order (see REORDER_MIN)."""
@@ -829,3 +829,7 @@ class _ContactArrays:
         self.near = np.zeros(capacity, np.uint8)  # within the skin of a wall (wall_contacts)
         # Wall clearance [m] at the end of the last substep (clamp_inside), valid within a tick.
         self.clear = np.full(capacity, -np.inf)
+
+    def walls(self) -> walls.WallScratch:
+        """The wall-contact scratch as the wall kernels take it."""
+        return walls.WallScratch(self.wall_target, self.wall_lam, self.near, self.clear)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -11,6 +12,20 @@ from .errors import InputError
 from .quaternion import quat_conj, quat_integrate, quat_mul, quat_to_axis_angle, quat_to_matrix
 
 IDENTITY_Q = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+class TankWalls(NamedTuple):
+    """The moving convex tank as the wall kernels read it (Tank.walls()), world frame.
+
+    normals (M, 3), offsets (M,) [m]: inward planes n . x >= d; position (3,) [m]: tank
+    origin; velocity (3,) [m/s]; omega (3,) [rad/s]: angular velocity.
+    """
+
+    normals: np.ndarray
+    offsets: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    omega: np.ndarray
 
 
 class Tank:
@@ -90,6 +105,11 @@ class Tank:
         if np.any(self.velocity):
             self.position = self.position + self.velocity * h
         self.update_world_planes()
+
+    def walls(self) -> TankWalls:
+        """The world-frame planes and rigid motion as the wall kernels read them (walls.py)."""
+        return TankWalls(self.world_normals, self.world_offsets, self.position, self.velocity,
+                         self.omega)
 
     def to_world(self, pts_tank: np.ndarray) -> np.ndarray:
         """Tank-frame points (k, 3) -> world frame."""
@@ -309,5 +329,5 @@ def max_wall_speed(tank: Tank) -> float:
                  * tank.bounding_radius)
 
 
-__all__ = ['Tank', 'TankDriver', 'DriveStatus', 'clamp_norm', 'polyhedron', 'max_wall_speed',
-           'safe_norm']
+__all__ = ['Tank', 'TankDriver', 'TankWalls', 'DriveStatus', 'clamp_norm', 'polyhedron',
+           'max_wall_speed', 'safe_norm']

@@ -15,10 +15,39 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba as nb
 import numpy as np
 
 NO_CONTACT = -1.0e30  # a constraint v_n >= NO_CONTACT never acts
+
+
+class WallScratch(NamedTuple):
+    """Per-particle wall contact state of a substep (simulator._ContactArrays holds it).
+
+    target (cap, M): minimum relative normal velocity per wall, or NO_CONTACT; lam (cap, M):
+    accumulated normal velocity change; near (cap,) uint8: within the skin of some wall;
+    clear (cap,) [m]: a lower bound of each particle's clearance (see wall_contacts).
+    """
+
+    target: np.ndarray
+    lam: np.ndarray
+    near: np.ndarray
+    clear: np.ndarray
+
+
+class WallParams(NamedTuple):
+    """The scalars of a wall contact pass: gz [m/s^2] (world-z gravity), restitution,
+    friction, v_rest [m/s] (approach speeds below it do not bounce), skin [m] (gap below which
+    a slow contact becomes speculative), h [s] (substep)."""
+
+    gz: float
+    restitution: float
+    friction: float
+    v_rest: float
+    skin: float
+    h: float
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
@@ -45,29 +74,42 @@ def _clearance(pos, i, r, normals, offsets):
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def wall_contacts(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, omega, gz, e, mu,
-                  v_rest, skin, h, target, lam, near, clear, reach):
+def wall_contacts(pos, vel, radius, n, tank, params, scratch, reach):
     """Impacts, projections and the wall constraints of one substep.
 
     Args:
         pos (cap, 3) [m, world], vel (cap, 3) [m/s, world], radius (cap,) [m]: state, updated.
         n: live particles.
-        normals (M, 3), offsets (M,): world-frame inward planes.
-        tank_pos, tank_vel, omega (3,): tank origin [m], velocity [m/s], angular velocity [rad/s].
-        gz [m/s^2]: world-z acceleration of gravity (for the in-substep impact time).
-        e: restitution; mu: friction; v_rest [m/s]: approach speeds below it do not bounce.
-        skin [m]: gap below which a slow contact becomes speculative; h [s]: substep.
-        target (cap, M) out: minimum relative normal velocity per wall, or NO_CONTACT.
-        lam (cap, M) out: accumulated normal velocity change, zeroed here.
-        near (cap,) uint8 out: 1 if the particle is within the skin of some wall; the rows of
-            target and lam are only written (and only meaningful) for those.
-        clear (cap,) in/out [m]: in, a lower bound of each particle's clearance (min over the
-            walls of signed distance - radius) before this substep's drift, as clamp_inside
-            records it, -inf where unknown; out, a lower bound of it now, -inf for the ``near``
-            particles (this pass moves them), for clamp_inside.
+        tank: tank.TankWalls (world-frame planes and the tank's rigid motion).
+        params: WallParams (gz for the in-substep impact time, restitution e, friction mu,
+            v_rest, skin, substep h).
+        scratch: WallScratch, written here:
+            target (cap, M) out: minimum relative normal velocity per wall, or NO_CONTACT.
+            lam (cap, M) out: accumulated normal velocity change, zeroed here.
+            near (cap,) uint8 out: 1 if the particle is within the skin of some wall; the
+                rows of target and lam are only written (and only meaningful) for those.
+            clear (cap,) in/out [m]: in, a lower bound of each particle's clearance (min over
+                the walls of signed distance - radius) before this substep's drift, as
+                clamp_inside records it, -inf where unknown; out, a lower bound of it now,
+                -inf for the ``near`` particles (this pass moves them), for clamp_inside.
         reach [m]: a bound of how far any wall moved toward a point inside the tank since
             ``clear`` was taken, plus gravity's h^2 / 2 in the drift (inf: do not use clear).
     """
+    normals = tank.normals
+    offsets = tank.offsets
+    tank_pos = tank.position
+    tank_vel = tank.velocity
+    omega = tank.omega
+    gz = params.gz
+    e = params.restitution
+    mu = params.friction
+    v_rest = params.v_rest
+    skin = params.skin
+    h = params.h
+    target = scratch.target
+    lam = scratch.lam
+    near = scratch.near
+    clear = scratch.clear
     m = normals.shape[0]
     for i in nb.prange(n):
         # Most particles are far from every wall. One that was clear of them by more than it
@@ -180,9 +222,17 @@ def solve_wall_particle(i, pos, vel, normals, tank_pos, tank_vel, omega, mu, tar
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def solve_walls(pos, vel, n, normals, tank_pos, tank_vel, omega, mu, target, lam, near):
+def solve_walls(pos, vel, n, tank, mu, scratch):
     """One sweep of every particle's wall constraints (independent per particle: parallel);
-    particles not ``near`` a wall (see wall_contacts) have none."""
+    particles not ``near`` a wall (see wall_contacts) have none. tank: TankWalls; mu:
+    friction; scratch: WallScratch from wall_contacts (target, lam updated; near read)."""
+    normals = tank.normals
+    tank_pos = tank.position
+    tank_vel = tank.velocity
+    omega = tank.omega
+    target = scratch.target
+    lam = scratch.lam
+    near = scratch.near
     for i in nb.prange(n):
         if near[i]:
             solve_wall_particle(i, pos, vel, normals, tank_pos, tank_vel, omega, mu, target,
@@ -210,13 +260,12 @@ def project_walls(pos, radius, n, normals, offsets):
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def clamp_inside(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, omega, sweeps,
-                 clear, moved):
+def clamp_inside(pos, vel, radius, n, tank, sweeps, clear, moved):
     """Final containment: project into every wall and drop any velocity into a touched wall.
 
     Alternating projections onto the planes (``sweeps`` rounds; one is exact for a box), then
     relative normal velocity into a wall the sphere touches is removed, so the next drift does
-    not start by leaving.
+    not start by leaving. tank: TankWalls.
 
     clear (cap,) in/out [m], or a 0-length array for none: in, a lower bound of each
     particle's clearance (min over the walls of signed distance - radius) from wall_contacts;
@@ -225,6 +274,11 @@ def clamp_inside(pos, vel, radius, n, normals, offsets, tank_pos, tank_vel, omeg
     moved [m]: a bound of how far any particle moved since wall_contacts (the contact
     passes); a particle clear by more than that is inside without a plane test.
     """
+    normals = tank.normals
+    offsets = tank.offsets
+    tank_pos = tank.position
+    tank_vel = tank.velocity
+    omega = tank.omega
     m = normals.shape[0]
     record = clear.shape[0] > 0
     for i in nb.prange(n):

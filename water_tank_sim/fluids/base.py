@@ -526,8 +526,7 @@ class FluidModel:
     def finish(self) -> None:
         """Final containment of the substep (exact for any convex tank)."""
         st, tk = self.ctx.state, self.ctx.tank
-        walls.clamp_inside(st.pos, st.vel, st.radius, st.n, tk.world_normals, tk.world_offsets,
-                           tk.position, tk.velocity, tk.omega, 8, _NO_CLEAR, math.inf)
+        walls.clamp_inside(st.pos, st.vel, st.radius, st.n, tk.walls(), 8, _NO_CLEAR, math.inf)
 
     def density(self, start: np.ndarray, nbr: np.ndarray, out: np.ndarray) -> None:
         """Poly6 SPH density (with walls) of the current positions into out [kg/m^3]."""

@@ -104,7 +104,7 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numba as nb
 import numpy as np
@@ -125,22 +125,75 @@ BETA = 0.5         # quadratic viscosity beta h (dimensionless)
 REST_KAPPA = 0.2   # stiffness number of the rest relaxation of new particles (stable < ~0.3)
 REST_TOL = 1e-4    # ... which stops once they store less than this times their m g H
 REST_MAX_ITER = 200  # ... or after this many passes (a lattice takes 7-70: more when stiffer)
-SKIN = 0.3         # searched neighbour rows reach (1 + SKIN) h (cut_rows: rebuilt after (SKIN - CUT) h)
+SKIN = 0.3         # searched rows reach (1 + SKIN) h (cut_rows: rebuilt after (SKIN - CUT) h)
 R_FLOOR = 1e-9      # pair loops floor r at R_FLOOR h (a zero vector at r = 0, no division by 0)
 NU_RESOLVED = 1e-6  # the physical viscosity pass runs when nu dt / h^2 exceeds this: below, it
                     # changes a velocity by under a millionth per substep, far under sigma's
 CUT = 0.1          # the passes read rows cut from those to (1 + CUT) h (FluidModel.cut_rows)
 
 
+class Rows(NamedTuple):
+    """Neighbour rows nbr[start[i]:stop[i]] (a superset of the pairs within h)."""
+
+    start: np.ndarray
+    stop: np.ndarray
+    nbr: np.ndarray
+
+
+class RowCut(NamedTuple):
+    """Recording of cut rows (FluidModel.cut_rows): with ``record`` a pass also writes the
+    entries closer than sqrt(reach2) [m^2], in order, to keep[start[i]:kstop[i]] (keep as
+    long as nbr): the shorter rows the substep's later passes use."""
+
+    record: bool
+    reach2: float
+    keep: np.ndarray
+    kstop: np.ndarray
+
+
+class ClavetWalls(NamedTuple):
+    """The wall continuum of both kernels: world planes normals (M, 3), offsets (M,); for
+    (1 - q)^2 and (1 - q)^3 the half-space tables F (c2, c3), totals T (t2, t3), gradient
+    tables A (a2, a3) and offsets shift2, shift3 [m] (kernels.HalfSpace, wall_shift)."""
+
+    normals: np.ndarray
+    offsets: np.ndarray
+    c2: np.ndarray
+    t2: float
+    a2: np.ndarray
+    c3: np.ndarray
+    t3: float
+    a3: np.ndarray
+    shift2: float
+    shift3: float
+
+
+class Stiffness(NamedTuple):
+    """The relaxation's pressure constants: k, k_near [m/s^2] and the rest sums rho0,
+    rho_near0 (dimensionless): P = k max(rho - rho0, 0)."""
+
+    k: float
+    k_near: float
+    rho0: float
+    rho_near0: float
+
+
+NO_CUT = RowCut(False, 0.0, base.NO_KEEP, base.NO_STOP)
+
+
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def clavet_viscosity(x, v, n, start, stop, nbr, h, dt, sigma, beta, record, reach2, keep,
-                     kstop, v_out):
+def clavet_viscosity(x, v, n, rows, h, dt, sigma, beta, cut, v_out):
     """Linear and quadratic viscosity impulses (Alg. 5), gathered: v_out = v + sum of halves.
 
-    Rows nbr[start[i]:stop[i]] (a superset of the pairs within h). With ``record`` the
-    pass also writes the entries closer than sqrt(reach2), in order, to keep[start[i]:
-    kstop[i]] (keep as long as nbr): the shorter rows the substep's later passes use.
+    Rows: Rows; cut: RowCut (recording the cut rows while reading them).
     """
+    start = rows.start
+    stop = rows.stop
+    nbr = rows.nbr
+    record = cut.record
+    reach2 = cut.reach2
+    keep = cut.keep
+    kstop = cut.kstop
     h2 = h * h
     inv_h = 1.0 / h
     hdt = 0.5 * dt
@@ -207,14 +260,28 @@ def _wall_distance(normals, offsets, x, i, k, shift):
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def clavet_density(x, n, start, stop, nbr, normals, offsets, h, c2, t2, c3, t3, shift2, shift3,
-                   record, reach2, keep, kstop, rho, rho_near):
+def clavet_density(x, n, rows, walls, h, cut, rho, rho_near):
     """Density and near-density (dimensionless kernel sums, Alg. 2) with the wall continuum.
 
-    The walls add T (1 - prod_k (1 - F(s_k + shift) / T)) per kernel (the union of the
-    half-spaces behind them; see the module header). Rows and ``record`` as in
+    The walls (ClavetWalls) add T (1 - prod_k (1 - F(s_k + shift) / T)) per kernel (the
+    union of the half-spaces behind them; see the module header). rows and cut as in
     clavet_viscosity.
     """
+    start = rows.start
+    stop = rows.stop
+    nbr = rows.nbr
+    normals = walls.normals
+    offsets = walls.offsets
+    c2 = walls.c2
+    t2 = walls.t2
+    c3 = walls.c3
+    t3 = walls.t3
+    shift2 = walls.shift2
+    shift3 = walls.shift3
+    record = cut.record
+    reach2 = cut.reach2
+    keep = cut.keep
+    kstop = cut.kstop
     inv_h = 1.0 / h
     m = normals.shape[0]
     for i in nb.prange(n):
@@ -250,14 +317,31 @@ def clavet_density(x, n, start, stop, nbr, normals, offsets, h, c2, t2, c3, t3, 
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def clavet_relax(x, n, start, stop, nbr, normals, offsets, h, dt, k, k_near, rho0, rho_near0, rho,
-                 rho_near, c2, t2, a2, c3, t3, a3, shift2, shift3, dx_out):
+def clavet_relax(x, n, rows, walls, h, dt, stiff, rho, rho_near, dx_out):
     """Gathered double density relaxation displacements (Alg. 2, Jacobi form) [m].
 
-    Unilateral pressures from the rest sums (module header). Walls: dt^2 times the gradient
-    of their density term, dx_i += dt^2 ((h / 4) P_i A_2(s_k) prod_2 + (h / 6) P_near_i
-    A_3(s_k) prod_3) n_k, prod_p = prod_{l != k} (1 - F_p(s_l) / T_p).
+    Unilateral pressures from the rest sums (module header; stiff: Stiffness). Walls
+    (ClavetWalls): dt^2 times the gradient of their density term, dx_i += dt^2 ((h / 4) P_i
+    A_2(s_k) prod_2 + (h / 6) P_near_i A_3(s_k) prod_3) n_k, prod_p = prod_{l != k}
+    (1 - F_p(s_l) / T_p). rows: Rows.
     """
+    start = rows.start
+    stop = rows.stop
+    nbr = rows.nbr
+    normals = walls.normals
+    offsets = walls.offsets
+    c2 = walls.c2
+    t2 = walls.t2
+    a2 = walls.a2
+    c3 = walls.c3
+    t3 = walls.t3
+    a3 = walls.a3
+    shift2 = walls.shift2
+    shift3 = walls.shift3
+    k = stiff.k
+    k_near = stiff.k_near
+    rho0 = stiff.rho0
+    rho_near0 = stiff.rho_near0
     inv_h = 1.0 / h
     r2_floor = (R_FLOOR * h) ** 2
     dt2 = dt * dt
@@ -385,10 +469,9 @@ class Clavet(FluidModel):
         REST_KAPPA, so independent of c); stops when the energy of the new rows is below REST_TOL
         times their m g H (H the tank height), or after REST_MAX_ITER passes. Returns the passes.
         """
-        st, tk = self.ctx.state, self.ctx.tank
+        st = self.ctx.state
         n = st.n
-        normals, offsets = tk.world_normals, tk.world_offsets
-        w2, w3 = self.w2, self.w3
+        cw = self.walls()
         dt_r = math.sqrt(REST_KAPPA) * self.h / self.speed_of_sound()
         k, k_near, _, _ = self.constants()
         g = max(self.ctx.cfg.gravity, G_MIN)
@@ -400,16 +483,12 @@ class Clavet(FluidModel):
             if base.max_displacement(st.pos, ref, n) > 0.5 * SKIN * self.h:
                 start, nbr = octree.neighbor_csr(st.pos, 0.0, n, extra=self.h * (1.0 + SKIN))
                 ref = st.pos[:n].copy()
-            clavet_density(st.pos, n, start, start[1:], nbr, normals, offsets, self.h, w2.F,
-                           w2.total, w3.F, w3.total, self.shift2, self.shift3, False, 0.0,
-                           base.NO_KEEP, base.NO_STOP, self.rho_hat, self.rho_near_hat)
+            rows = Rows(start, start[1:], nbr)
+            clavet_density(st.pos, n, rows, cw, self.h, NO_CUT, self.rho_hat, self.rho_near_hat)
             if passes >= REST_MAX_ITER or self._energy(first, n) <= allowed:
                 return passes
-            clavet_relax(st.pos, n, start, start[1:], nbr, normals, offsets, self.h, dt_r, k,
-                         k_near,
-                         self.rho0_hat, self.rho_near0_hat, self.rho_hat, self.rho_near_hat,
-                         w2.F, w2.total, w2.A, w3.F, w3.total, w3.A, self.shift2, self.shift3,
-                         self.dx)
+            clavet_relax(st.pos, n, rows, cw, self.h, dt_r, self.stiffness(k, k_near),
+                         self.rho_hat, self.rho_near_hat, self.dx)
             st.pos[first:n] += self.dx[first:n]
             self.project()
             passes += 1
@@ -423,6 +502,16 @@ class Clavet(FluidModel):
         e_near = 0.5 * k_near * float(np.sum(np.maximum(rho_near - self.rho_near0_hat, 0.0)
                                              ** 2))
         return self.mass * self.h * (e / 4.0 + e_near / 6.0)
+
+    def walls(self) -> ClavetWalls:
+        """The wall continuum tables of the current tank pose, as the kernels take them."""
+        tk, w2, w3 = self.ctx.tank, self.w2, self.w3
+        return ClavetWalls(tk.world_normals, tk.world_offsets, w2.F, w2.total, w2.A, w3.F,
+                           w3.total, w3.A, self.shift2, self.shift3)
+
+    def stiffness(self, k: float, k_near: float) -> Stiffness:
+        """Stiffness for k, k_near (constants()) and this model's rest sums."""
+        return Stiffness(k, k_near, self.rho0_hat, self.rho_near0_hat)
 
     def constants(self) -> tuple[float, float, float, float]:
         """(k [m/s^2], k_near [m/s^2], sigma [1/s], beta [1/m]) for the current config.
@@ -443,7 +532,7 @@ class Clavet(FluidModel):
         return max(1, math.ceil(dt * c / (math.sqrt(KAPPA_MAX) * self.h) - 1e-9))
 
     def _substep(self, dt: float) -> None:
-        st, tk = self.ctx.state, self.ctx.tank
+        st = self.ctx.state
         n = st.n
         with self.ctx.timer('settle'):
             self.settle_new()
@@ -455,25 +544,22 @@ class Clavet(FluidModel):
         if sigma > 0.0 or beta > 0.0:
             start, stop, nbr, rec, keep, kstop = self.cut_rows(SKIN, CUT)
             with self.ctx.timer('viscosity'):
-                clavet_viscosity(st.pos, st.vel, n, start, stop, nbr, self.h, dt, sigma, beta, rec,
-                                 reach * reach, keep, kstop, self.vtmp)
+                clavet_viscosity(st.pos, st.vel, n, Rows(start, stop, nbr), self.h, dt, sigma,
+                                 beta, RowCut(rec, reach * reach, keep, kstop), self.vtmp)
                 # re-predict with the new velocities: x* = x_prev + v dt
                 st.pos[:n] = self.xprev[:n] + self.vtmp[:n] * dt
                 st.vel[:n] = self.vtmp[:n]
                 self.project()
         start, stop, nbr, rec, keep, kstop = self.cut_rows(SKIN, CUT)
         with self.ctx.timer('density_solve'):
-            normals, offsets = tk.world_normals, tk.world_offsets
-            w2, w3 = self.w2, self.w3
-            clavet_density(st.pos, n, start, stop, nbr, normals, offsets, self.h, w2.F, w2.total,
-                           w3.F, w3.total, self.shift2, self.shift3, rec, reach * reach, keep, kstop,
-                           self.rho_hat, self.rho_near_hat)
+            cw = self.walls()
+            clavet_density(st.pos, n, Rows(start, stop, nbr), cw, self.h,
+                           RowCut(rec, reach * reach, keep, kstop), self.rho_hat,
+                           self.rho_near_hat)
             if rec:  # the rows just cut
                 stop, nbr = kstop, keep
-            clavet_relax(st.pos, n, start, stop, nbr, normals, offsets, self.h, dt, k, k_near,
-                         self.rho0_hat, self.rho_near0_hat, self.rho_hat, self.rho_near_hat,
-                         w2.F, w2.total, w2.A, w3.F, w3.total, w3.A, self.shift2, self.shift3,
-                         self.dx)
+            clavet_relax(st.pos, n, Rows(start, stop, nbr), cw, self.h, dt,
+                         self.stiffness(k, k_near), self.rho_hat, self.rho_near_hat, self.dx)
             base.add_scaled(st.pos, self.dx, n, 1.0)
             self.project()
             base.velocity_from_positions(st.pos, self.xprev, st.vel, n, dt)
@@ -493,17 +579,15 @@ class Clavet(FluidModel):
 
     def internal_energy(self) -> float:
         """Phi [J] of the current positions: the energy the pressures store (module header)."""
-        st, tk = self.ctx.state, self.ctx.tank
+        st = self.ctx.state
         n = st.n
         if n == 0:
             return 0.0
         start, nbr = octree.neighbor_csr(st.pos, 0.0, n, extra=self.h)
         rho = np.empty(n)
         rho_near = np.empty(n)
-        w2, w3 = self.w2, self.w3
-        clavet_density(st.pos, n, start, start[1:], nbr, tk.world_normals, tk.world_offsets,
-                       self.h, w2.F, w2.total, w3.F, w3.total, self.shift2, self.shift3, False,
-                       0.0, base.NO_KEEP, base.NO_STOP, rho, rho_near)
+        clavet_density(st.pos, n, Rows(start, start[1:], nbr), self.walls(), self.h, NO_CUT,
+                       rho, rho_near)
         return self._energy(0, n, rho, rho_near)
 
     def measure_density(self) -> tuple[np.ndarray, np.ndarray]:
