@@ -13,7 +13,7 @@ from .geometry import (
     twist_from_msg,
     vector3_from_msg,
 )
-from .markers import delete_all_marker, marker, sphere_lists, tank_markers
+from .markers import TankStyle, delete_all_marker, marker, sphere_lists, tank_markers
 from .pointcloud import (
     DATATYPE_NAMES,
     RGB_FIELD,
@@ -65,6 +65,7 @@ __all__ = [
     'rosbags_types',
     'safe_norm',
     'sphere_lists',
+    'TankStyle',
     'tank_markers',
     'time_from_ns',
     'time_from_sec',

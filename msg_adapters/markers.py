@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -12,7 +13,8 @@ from .geometry import pose as make_pose
 from .types import MessageTypes
 
 __all__ = [
-    'DIAMETER_DECIMALS', 'delete_all_marker', 'marker', 'sphere_lists', 'tank_markers',
+    'DIAMETER_DECIMALS', 'TankStyle', 'delete_all_marker', 'marker', 'sphere_lists',
+    'tank_markers',
 ]
 
 #: Diameters are grouped after rounding to this many decimals of a metre (1e-9 m).
@@ -34,8 +36,7 @@ def _rgba(types: MessageTypes, rgba: Sequence[float], what: str) -> Any:
 
 def marker(types: MessageTypes, header: Any, *, ns: str, marker_id: int, marker_type: int,
            pose: Any, scale: tuple[float, float, float], color: Any,
-           points: list[Any] | None = None, colors: list[Any] | None = None,
-           action: int | None = None) -> Any:
+           points: list[Any] | None = None, colors: list[Any] | None = None) -> Any:
     """Build a Marker, every field by keyword (texture / mesh fields empty).
 
     Args:
@@ -50,11 +51,20 @@ def marker(types: MessageTypes, header: Any, *, ns: str, marker_id: int, marker_
         color: ColorRGBA used when ``colors`` is empty.
         points: Points [m, marker frame].
         colors: per-point ColorRGBA (empty, or one per point).
-        action: ``Marker.ADD`` (default), ``DELETE`` or ``DELETEALL``.
 
     Returns:
-        The marker: ``lifetime`` 0 (forever), ``frame_locked`` False.
+        The marker, action ``ADD`` (delete_all_marker builds the DELETEALL one):
+        ``lifetime`` 0 (forever), ``frame_locked`` False.
     """
+    return _marker(types, header, ns, marker_id, marker_type, pose, scale, color,
+                   (points, colors), types.Marker.ADD)
+
+
+def _marker(types: MessageTypes, header: Any, ns: str, marker_id: int, marker_type: int,
+            pose: Any, scale: tuple[float, float, float], color: Any,
+            points_colors: tuple[list[Any] | None, list[Any] | None], action: int) -> Any:
+    """marker() with the action (ADD, DELETE or DELETEALL) and (points, colors) as a pair."""
+    points, colors = points_colors
     cls = types.Marker
     extra: dict[str, Any] = {}
     if types.CompressedImage is not None:  # Marker fields added in Iron
@@ -72,7 +82,7 @@ def marker(types: MessageTypes, header: Any, *, ns: str, marker_id: int, marker_
         ns=str(ns),
         id=int(marker_id),
         type=int(marker_type),
-        action=int(cls.ADD if action is None else action),
+        action=int(action),
         pose=pose,
         scale=types.Vector3(x=sx, y=sy, z=sz),
         color=color,
@@ -100,11 +110,20 @@ def _indices(values: Any, n_vertices: int, what: str) -> np.ndarray:
     return arr.astype(np.intp).reshape(-1)
 
 
+@dataclass(frozen=True)
+class TankStyle:
+    """How tank_markers draws the tank: line_width [m] of the wireframe (``scale.x``),
+    wall_rgba (translucent by default) and edge_rgba, r, g, b, a in 0..1."""
+
+    line_width: float = 0.005
+    wall_rgba: Sequence[float] = (0.6, 0.8, 1.0, 0.15)
+    edge_rgba: Sequence[float] = (0.9, 0.9, 0.9, 1.0)
+
+
 def tank_markers(types: MessageTypes, header: Any, vertices: ArrayLike, edges: ArrayLike,
                  faces: Sequence[Sequence[int]], position: ArrayLike,
-                 orientation_xyzw: ArrayLike, *, ns: str = 'tank', line_width: float = 0.005,
-                 wall_rgba: Sequence[float] = (0.6, 0.8, 1.0, 0.15),
-                 edge_rgba: Sequence[float] = (0.9, 0.9, 0.9, 1.0)) -> Any:
+                 orientation_xyzw: ArrayLike, *, ns: str = 'tank',
+                 style: TankStyle = TankStyle()) -> Any:
     """Build the tank as a MarkerArray: LINE_LIST wireframe (id 0), TRIANGLE_LIST walls (id 1).
 
     Args:
@@ -118,9 +137,7 @@ def tank_markers(types: MessageTypes, header: Any, vertices: ArrayLike, edges: A
         orientation_xyzw: (4,) tank orientation, quaternion x, y, z, w in the header frame
             (normalised here).
         ns: marker namespace.
-        line_width: wireframe line width [m] (``scale.x``).
-        wall_rgba: walls colour r, g, b, a in 0..1 (translucent by default).
-        edge_rgba: wireframe colour r, g, b, a in 0..1.
+        style: line width and colours (TankStyle).
 
     Returns:
         MarkerArray of the two markers, action ADD, pose = tank pose.
@@ -146,14 +163,14 @@ def tank_markers(types: MessageTypes, header: Any, vertices: ArrayLike, edges: A
             raise InputError(msg)
         for i in range(1, f.shape[0] - 1):
             fans.extend((int(f[0]), int(f[i]), int(f[i + 1])))
-    width = float(line_width)
+    width = float(style.line_width)
     if not np.isfinite(width) or width <= 0.0:
-        msg = f'tank line_width: expected a positive width [m], got {line_width!r}'
+        msg = f'tank line_width: expected a positive width [m], got {style.line_width!r}'
         raise InputError(msg)
 
     tank_pose = make_pose(types, position, orientation_xyzw, what='tank')
-    edge_color = _rgba(types, edge_rgba, 'tank edge_rgba')
-    wall_color = _rgba(types, wall_rgba, 'tank wall_rgba')
+    edge_color = _rgba(types, style.edge_rgba, 'tank edge_rgba')
+    wall_color = _rgba(types, style.wall_rgba, 'tank wall_rgba')
     xyz = ('x', 'y', 'z')
     wire = marker(
         types, header, ns=ns, marker_id=0, marker_type=types.Marker.LINE_LIST,
@@ -278,7 +295,7 @@ def delete_all_marker(types: MessageTypes, header: Any, ns: str = '') -> Any:
     Returns:
         The marker.
     """
-    return marker(
-        types, header, ns=ns, marker_id=0, marker_type=types.Marker.SPHERE_LIST,
-        pose=make_pose(types, _IDENTITY_POSITION, _IDENTITY_XYZW), scale=(1.0, 1.0, 1.0),
-        color=types.ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0), action=types.Marker.DELETEALL)
+    return _marker(types, header, ns, 0, types.Marker.SPHERE_LIST,
+                   make_pose(types, _IDENTITY_POSITION, _IDENTITY_XYZW), (1.0, 1.0, 1.0),
+                   types.ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0), (None, None),
+                   types.Marker.DELETEALL)

@@ -499,7 +499,7 @@ def test_tank_markers(backend: str) -> None:
     v, e, f = _cube()
     position, q = _pose_args()
     arr = ma.tank_markers(types, ma.header(types, 'world', 1), v, e, f,
-                          position, 3.0 * q, line_width=0.01)
+                          position, 3.0 * q, style=ma.TankStyle(line_width=0.01))
     wire, walls = arr.markers
     assert (wire.id, wire.type, walls.id, walls.type) == (
         0, types.Marker.LINE_LIST, 1, types.Marker.TRIANGLE_LIST)

@@ -38,6 +38,7 @@
 from __future__ import annotations
 
 import operator
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -172,13 +173,58 @@ def _level(radius, extra, scale):
     return level
 
 
+class Packing(NamedTuple):
+    """How _quantize writes: pack into one int64 (level << lshift | key << ibits | index)."""
+
+    pack: bool
+    lshift: int
+    ibits: int
+
+
+class Keys(NamedTuple):
+    """_quantize's outputs: comp (packed) or lev and key (unpacked), int64 (n,) each."""
+
+    comp: np.ndarray
+    lev: np.ndarray
+    key: np.ndarray
+
+
+class Tree(NamedTuple):
+    """The multi-level octree (_build): particles sorted by (level, key): spr (n, 4) x, y, z,
+    r [m]; sq (n, 3) int32 quantised coordinates; skey, slev, sidx (n,) key, level, original
+    index; gstart (groups + 1,) first slot of each occupied cell; levs the occupied levels;
+    lstart (levels + 1,) first slot per level; lrmax (levels,) largest radius per level [m];
+    dtab, doff dense per-level start tables (doff -1: none); extra [m]; scale [1/m]."""
+
+    spr: np.ndarray
+    sq: np.ndarray
+    skey: np.ndarray
+    slev: np.ndarray
+    sidx: np.ndarray
+    gstart: np.ndarray
+    levs: np.ndarray
+    lstart: np.ndarray
+    lrmax: np.ndarray
+    dtab: np.ndarray
+    doff: np.ndarray
+    extra: float
+    scale: float
+
+
 @nb.njit(parallel=True, cache=True)
-def _quantize(pos, radius, extra, lo, scale, pack, lshift, ibits, comp, lev, key):
+def _quantize(pos, radius, extra, lo, scale, packing, out):
     """Level and Morton key (at its own level) of every particle.
 
-    pack=True writes comp = level << lshift | key << ibits | index (a unique, sortable int64);
-    otherwise lev and key are written separately (the rare case where they do not fit).
+    packing: Packing. With pack, out.comp = level << lshift | key << ibits | index (a
+    unique, sortable int64); otherwise out.lev and out.key are written separately (the rare
+    case where they do not fit). out: Keys.
     """
+    pack = packing.pack
+    lshift = packing.lshift
+    ibits = packing.ibits
+    comp = out.comp
+    lev = out.lev
+    key = out.key
     n = pos.shape[0]
     for i in nb.prange(n):
         level = _level(radius[i], extra, scale)
@@ -207,10 +253,51 @@ def _gather(pos, radius, lo, scale, sidx, spr, sq):
         spr[s, 3] = radius[i]
 
 
+@nb.njit(cache=True, inline='always')
+def _group_box(sq, spr, g0, g1):
+    """Tight bounding box (qx0, qx1, qy0, qy1, qz0, qz1) of the quantised points of sorted
+    slots g0..g1 and their largest radius [m]."""
+    qx0 = qx1 = sq[g0, 0]
+    qy0 = qy1 = sq[g0, 1]
+    qz0 = qz1 = sq[g0, 2]
+    rg = spr[g0, 3]
+    for s in range(g0 + 1, g1):
+        qx0 = min(qx0, sq[s, 0])
+        qx1 = max(qx1, sq[s, 0])
+        qy0 = min(qy0, sq[s, 1])
+        qy1 = max(qy1, sq[s, 1])
+        qz0 = min(qz0, sq[s, 2])
+        qz1 = max(qz1, sq[s, 2])
+        rg = max(rg, spr[s, 3])
+    return qx0, qx1, qy0, qy1, qz0, qz1, rg
+
+
+@nb.njit(cache=True, inline='always')
+def _emit_rows(gbuf, gofs, g0, g1, sidx, start, nbr):
+    """Sort each row of the group assembled in gbuf[gofs[s - g0]:gofs[s - g0 + 1]] (ascending
+    j) and copy it to nbr[start[i]:]."""
+    for s in range(g0, g1):
+        a = gofs[s - g0]
+        b = gofs[s - g0 + 1]
+        o = start[sidx[s]]
+        if b - a <= _RANK_SORT:
+            # Short row of distinct indices: place each entry at its rank.
+            # Branch-free O(k^2) compares beat an insertion sort's mispredicts.
+            for t in range(a, b):
+                v = gbuf[t]
+                rank = 0
+                for u in range(a, b):
+                    rank += np.int64(gbuf[u] < v)
+                nbr[o + rank] = v
+        else:
+            _sort_small(gbuf, a, b)
+            for t in range(a, b):
+                nbr[o + t - a] = gbuf[t]
+
+
 @nb.njit(parallel=True, cache=True)
-def _rows(spr, sq, skey, slev, sidx, gstart, levs, lstart, lrmax, dtab, doff,
-          extra, scale, upper, fill, ptr, start, nbr, hmask):
-    """Count (fill=False) or write (fill=True) every particle's neighbour row.
+def _rows(tree, upper, fill, ptr, start, nbr, hmask):
+    """Count (fill=False) or write (fill=True) every particle's neighbour row of the Tree.
 
     ptr is indexed in sorted order: in the count pass it starts at 0 and ends as the row length;
     in the fill pass it is scratch, and each finished row is sorted (ascending j) and copied to
@@ -220,6 +307,19 @@ def _rows(spr, sq, skey, slev, sidx, gstart, levs, lstart, lrmax, dtab, doff,
     only touches the rows of its own particles, so the prange is race-free and the result does
     not depend on the thread count.
     """
+    spr = tree.spr
+    sq = tree.sq
+    skey = tree.skey
+    slev = tree.slev
+    sidx = tree.sidx
+    gstart = tree.gstart
+    levs = tree.levs
+    lstart = tree.lstart
+    lrmax = tree.lrmax
+    dtab = tree.dtab
+    doff = tree.doff
+    extra = tree.extra
+    scale = tree.scale
     ngroup = gstart.shape[0] - 1
     # Groups are handed out in chunks so that the per-thread scratch (the looked-up neighbour
     # cells of one group) is allocated once per chunk, not once per group.
@@ -244,19 +344,7 @@ def _rows(spr, sq, skey, slev, sidx, gstart, levs, lstart, lrmax, dtab, doff,
                     gofs[s - g0 + 1] = gofs[s - g0] + start[i + 1] - start[i]
                 if gofs[g1 - g0] > gbuf.shape[0]:
                     gbuf = np.empty(2 * gofs[g1 - g0], np.int64)
-            # Tight bounding box of the group's quantised points and its largest radius.
-            qx0 = qx1 = sq[g0, 0]
-            qy0 = qy1 = sq[g0, 1]
-            qz0 = qz1 = sq[g0, 2]
-            rg = spr[g0, 3]
-            for s in range(g0 + 1, g1):
-                qx0 = min(qx0, sq[s, 0])
-                qx1 = max(qx1, sq[s, 0])
-                qy0 = min(qy0, sq[s, 1])
-                qy1 = max(qy1, sq[s, 1])
-                qz0 = min(qz0, sq[s, 2])
-                qz1 = max(qz1, sq[s, 2])
-                rg = max(rg, spr[s, 3])
+            qx0, qx1, qy0, qy1, qz0, qz1, rg = _group_box(sq, spr, g0, g1)
             for li in range(levs.shape[0]):
                 ly = levs[li]
                 ry = lrmax[ly] + extra
@@ -419,23 +507,7 @@ def _rows(spr, sq, skey, slev, sidx, gstart, levs, lstart, lrmax, dtab, doff,
                     hmask[s, li] = mask
                     ptr[s] = p
             if fill:
-                for s in range(g0, g1):
-                    a = gofs[s - g0]
-                    b = gofs[s - g0 + 1]
-                    o = start[sidx[s]]
-                    if b - a <= _RANK_SORT:
-                        # Short row of distinct indices: place each entry at its rank.
-                        # Branch-free O(k^2) compares beat an insertion sort's mispredicts.
-                        for t in range(a, b):
-                            v = gbuf[t]
-                            rank = 0
-                            for u in range(a, b):
-                                rank += np.int64(gbuf[u] < v)
-                            nbr[o + rank] = v
-                    else:
-                        _sort_small(gbuf, a, b)
-                        for t in range(a, b):
-                            nbr[o + t - a] = gbuf[t]
+                _emit_rows(gbuf, gofs, g0, g1, sidx, start, nbr)
 
 
 def _as_float_array(name, a):
@@ -551,7 +623,8 @@ def _build(p, r, n, extra, lo, scale, rmin):
         # a plain np.sort of it is several times faster than a stable argsort, and the order
         # is fully determined, the index breaking ties.
         comp = np.empty(n, np.int64)
-        _quantize(p, r, extra, lo, scale, True, lshift, ibits, comp, comp[:0], comp[:0])
+        _quantize(p, r, extra, lo, scale, Packing(True, lshift, ibits),
+                  Keys(comp, comp[:0], comp[:0]))
         comp.sort()
         sidx = comp & ((1 << ibits) - 1)
         slev = comp >> lshift
@@ -559,7 +632,7 @@ def _build(p, r, n, extra, lo, scale, rmin):
     else:
         lev = np.empty(n, np.int64)
         key = np.empty(n, np.int64)
-        _quantize(p, r, extra, lo, scale, False, lshift, ibits, lev[:0], lev, key)
+        _quantize(p, r, extra, lo, scale, Packing(False, lshift, ibits), Keys(lev[:0], lev, key))
         sidx = np.lexsort((np.arange(n), key, lev)).astype(np.int64)
         slev = lev[sidx]
         skey = key[sidx]
@@ -594,8 +667,8 @@ def _build(p, r, n, extra, lo, scale, rmin):
     # Groups = runs of equal (level, key), i.e. the occupied cells.
     change = np.flatnonzero((skey[1:] != skey[:-1]) | (slev[1:] != slev[:-1])) + 1
     gstart = np.concatenate(([0], change, [n])).astype(np.int64)
-    return (spr, sq, skey, slev, sidx, gstart, np.asarray(levs, np.int64), lstart, lrmax,
-            dtab, doff, extra, scale)
+    return Tree(spr, sq, skey, slev, sidx, gstart, np.asarray(levs, np.int64), lstart, lrmax,
+                dtab, doff, extra, scale)
 
 
 def _grid_plan(n, extra, lo, top, rmin, rmax):
@@ -626,16 +699,16 @@ def _csr(pos, radius, n, extra, lo, hi, upper):
             return start, pj
         return cellgrid.grid_csr(p, r, extra, *plan)
     tree = _build(p, r, n, extra, lo, scale, rmin)
-    sidx = tree[4]
+    sidx = tree.sidx
     ptr = np.zeros(n, np.int64)
     start = np.zeros(n + 1, np.int64)
-    hmask = np.zeros((n, tree[6].shape[0]), np.int32)
-    _rows(*tree, upper, False, ptr, start, start[:0], hmask)
+    hmask = np.zeros((n, tree.levs.shape[0]), np.int32)
+    _rows(tree, upper, False, ptr, start, start[:0], hmask)
     cnt = np.empty(n, np.int64)
     cnt[sidx] = ptr
     np.cumsum(cnt, out=start[1:])
     nbr = np.empty(int(start[n]), np.int64)
-    _rows(*tree, upper, True, ptr, start, nbr, hmask)
+    _rows(tree, upper, True, ptr, start, nbr, hmask)
     return start, nbr
 
 

@@ -19,7 +19,7 @@ import msg_adapters as ma
 
 from .. import outputs
 from ..simulator import Simulator
-from .record import Recording, default_node_options
+from .record import Recording, WriteQueue, default_node_options
 
 SIZES = {
     '10k': {'scene': 'cube_drop', 'block': (22, 22, 21)},
@@ -45,7 +45,7 @@ def measure(size: str, ticks: int, mode: str, workdir: Path) -> dict[str, float]
         path = workdir / f'{size}_{mode}'
         shutil.rmtree(path, ignore_errors=True)
         rec = Recording(path, cfg=sim.cfg, node_options=default_node_options(), source='node',
-                        threaded=mode == 'thread')
+                        queue=WriteQueue(threaded=mode == 'thread'))
     step, build, record = [], [], []
     for _ in range(ticks):
         t0 = time.perf_counter()

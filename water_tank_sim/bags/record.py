@@ -14,6 +14,7 @@ import json
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -93,6 +94,29 @@ def _dumps(obj: Any) -> str:
     return json.dumps(obj, separators=(',', ':'), sort_keys=False)
 
 
+@dataclass(frozen=True)
+class BagFormat:
+    """How the bag is written: storage 'mcap' or 'sqlite3', rosbag2 version 8 or 9,
+    split_size bytes per file and split_duration bag seconds per file (0: no limit)."""
+
+    storage: str = 'mcap'
+    version: int = 9
+    split_size: int = 0
+    split_duration: float = 0.0
+
+
+@dataclass(frozen=True)
+class WriteQueue:
+    """How messages reach the file: serialize (message -> CDR bytes, on the writer thread),
+    threaded (write on a background thread; False: in the caller, for measurements), block
+    (wait for room in a full queue instead of dropping outputs), max_bytes (queue bound)."""
+
+    serialize: Callable[[Any], bytes] = serialize_any
+    threaded: bool = True
+    block: bool = False
+    max_bytes: int = 256 * 2**20
+
+
 class Recording:
     """The recorder core shared by NodeRecorder and HeadlessRecorder.
 
@@ -104,10 +128,8 @@ class Recording:
 
     def __init__(self, path: str | Path, *, cfg: Config, node_options: dict[str, Any],
                  source: str, namespace: str = '/', node_name: str = NODE_NAME,
-                 topic_names: dict[str, str] | None = None, storage: str = 'mcap',
-                 version: int = 9, split_size: int = 0, split_duration: float = 0.0,
-                 serialize: Callable[[Any], bytes] = serialize_any, threaded: bool = True,
-                 block: bool = False, max_bytes: int = 256 * 2**20) -> None:
+                 topic_names: dict[str, str] | None = None, fmt: BagFormat = BagFormat(),
+                 queue: WriteQueue = WriteQueue()) -> None:
         """Open the bag and write the configuration.
 
         Args:
@@ -118,14 +140,8 @@ class Recording:
             namespace: the node namespace (topic names are qualified with it).
             node_name: the node name (for the private `~/events` and `~/config`).
             topic_names: names as the node resolved them (remapping), by layout key.
-            storage: 'mcap' or 'sqlite3'.
-            version: rosbag2 version, 8 or 9.
-            split_size: bytes per file (0: no limit).
-            split_duration: bag seconds per file (0: no limit).
-            serialize: message -> CDR bytes, run on the writer thread.
-            threaded: write on a background thread (False: in the caller, for measurements).
-            block: wait for room in a full queue instead of dropping outputs.
-            max_bytes: queue bound [bytes].
+            fmt: storage, version and splitting (BagFormat).
+            queue: serialisation and the writer queue (WriteQueue).
 
         Raises:
             RecordError: the bag cannot be created (see SplitWriter.open).
@@ -143,11 +159,12 @@ class Recording:
         text = _dumps(self.payload)
         writer = SplitWriter(
             path, [WriterTopic(names[t.key], t.msgtype, (t.qos.to_rosbags(),)) for t in TOPICS],
-            storage=storage, version=version, split_size=split_size,
-            split_duration_ns=round(split_duration * 1e9), custom_data={CUSTOM_DATA_KEY: text})
+            storage=fmt.storage, version=fmt.version, split_size=fmt.split_size,
+            split_duration_ns=round(fmt.split_duration * 1e9),
+            custom_data={CUSTOM_DATA_KEY: text})
         self.path = writer.path
-        self.bg = BackgroundWriter(writer, serialize, threaded=threaded, block=block,
-                                   max_bytes=max_bytes)
+        self.bg = BackgroundWriter(writer, queue.serialize, threaded=queue.threaded,
+                                   block=queue.block, max_bytes=queue.max_bytes)
         self.seq = 0
         self.counts = {key: 0 for key in INPUT_KINDS}
         self.node_options = dict(node_options)
@@ -240,9 +257,8 @@ class NodeRecorder:
         self._rec = Recording(
             path, cfg=node.cfg, node_options=opts, source='node',
             namespace=node.get_namespace(), node_name=node.get_name(), topic_names=names,
-            storage=opts['record_storage'], version=int(opts['record_version']),
-            split_size=int(opts['record_split_size']),
-            split_duration=float(opts['record_split_duration']))
+            fmt=BagFormat(opts['record_storage'], int(opts['record_version']),
+                          int(opts['record_split_size']), float(opts['record_split_duration'])))
         self._dropped_seen = 0
         self._dropped_told = -1e9
         self._error_told = False
@@ -361,8 +377,8 @@ class HeadlessRecorder:
         self.fields = parse_cloud_fields(opts['cloud_fields'])
         self._log = log or (lambda text: print(f'water-tank: {text}', file=sys.stderr))
         self._rec = Recording(path, cfg=sim.cfg, node_options=opts, source='headless',
-                              storage=storage, version=version, split_size=split_size,
-                              split_duration=split_duration, threaded=threaded, block=True)
+                              fmt=BagFormat(storage, version, split_size, split_duration),
+                              queue=WriteQueue(threaded=threaded, block=True))
         self._last_pose: tuple[tuple[float, ...], tuple[float, ...]] | None = None
         self._next_status = float(opts['status_period'])
         self._error_told = False

@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -48,9 +49,54 @@ class Style:
 SHADE_TABLE = 97  # samples per axis of the precomputed sphere shading (odd: one at the centre)
 
 
+class View(NamedTuple):
+    """A Camera as the kernels read it: eye (3,) [m, world], rotation (3, 3) world -> camera,
+    focal [px] (> 0: perspective) or scale [px/m] (orthographic), image centre cx, cy [px]."""
+
+    eye: np.ndarray
+    rotation: np.ndarray
+    focal: float
+    scale: float
+    cx: float
+    cy: float
+
+
+class Projected(NamedTuple):
+    """Projected points: u, v [px], depth [m] along the view, k [px/m] at that depth."""
+
+    u: np.ndarray
+    v: np.ndarray
+    depth: np.ndarray
+    k: np.ndarray
+
+
+class Discs(NamedTuple):
+    """Sphere impostors to draw: u, v [px], depth [m], rad_px [px], rad_m [m], rgb (N, 3)
+    uint8."""
+
+    u: np.ndarray
+    v: np.ndarray
+    depth: np.ndarray
+    rad_px: np.ndarray
+    rad_m: np.ndarray
+    rgb: np.ndarray
+
+
 @numba.njit(cache=True)
-def _project(pts, eye, rot, focal, scale, cx, cy, u, v, depth, k):  # pragma: no cover
-    """Camera.project in one pass (numpy's small matmul is slow on a busy machine)."""
+def _project(pts, view, out):  # pragma: no cover
+    """Camera.project in one pass (numpy's small matmul is slow on a busy machine).
+
+    view: View (the camera); out: Projected, written."""
+    eye = view.eye
+    rot = view.rotation
+    focal = view.focal
+    scale = view.scale
+    cx = view.cx
+    cy = view.cy
+    u = out.u
+    v = out.v
+    depth = out.depth
+    k = out.k
     for i in range(pts.shape[0]):
         px = pts[i, 0] - eye[0]
         py = pts[i, 1] - eye[1]
@@ -69,13 +115,19 @@ def _project(pts, eye, rot, focal, scale, cx, cy, u, v, depth, k):  # pragma: no
 
 
 @numba.njit(cache=True)
-def _splat_spheres(u, v, depth, rad_px, rad_m, rgb, table, fog_rgb, fog, img,
-                   zbuf):  # pragma: no cover - compiled
-    """Draw shaded sphere impostors into img (H, W, 3) uint8 with the z-buffer zbuf (H, W).
+def _splat_spheres(discs, table, fog_rgb, fog, img, zbuf):  # pragma: no cover - compiled
+    """Draw shaded sphere impostors (Discs) into img (H, W, 3) uint8 with the z-buffer zbuf
+    (H, W).
 
     table (T, T, 3): per normalised disc offset (x right, y down, both -1..1): the sphere's
     depth offset nz (0..1; < 0 outside the disc), the diffuse factor and the specular term.
     """
+    u = discs.u
+    v = discs.v
+    depth = discs.depth
+    rad_px = discs.rad_px
+    rad_m = discs.rad_m
+    rgb = discs.rgb
     height, width = zbuf.shape
     n = u.shape[0]
     tsize = table.shape[0]
@@ -221,8 +273,8 @@ def draw_spheres(camera: Camera, pos: np.ndarray, radius: np.ndarray, rgb: np.nd
     u, v, depth, k = project(camera, pos)
     rad_m = np.ascontiguousarray(radius, dtype=np.float64)
     fog_rgb = np.asarray(style.background_bottom, dtype=np.float64)
-    _splat_spheres(u, v, depth, rad_m * k, rad_m, np.ascontiguousarray(rgb, dtype=np.uint8),
-                   _table(style), fog_rgb, float(style.fog), img, zbuf)
+    discs = Discs(u, v, depth, rad_m * k, rad_m, np.ascontiguousarray(rgb, dtype=np.uint8))
+    _splat_spheres(discs, _table(style), fog_rgb, float(style.fog), img, zbuf)
 
 
 _TABLES: dict[Style, np.ndarray] = {}
@@ -240,11 +292,13 @@ def project(camera: Camera, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
     """Camera.project, compiled (same results): u, v [px], depth [m], px_per_m [px/m]."""
     pts = np.ascontiguousarray(pts, dtype=np.float64).reshape(-1, 3)
     n = len(pts)
-    u, v, depth, k = (np.empty(n) for _ in range(4))
-    _project(pts, np.ascontiguousarray(camera.eye, dtype=np.float64),
-             np.ascontiguousarray(camera.rotation, dtype=np.float64), float(camera.focal),
-             float(camera.scale), *camera.center, u, v, depth, k)
-    return u, v, depth, k
+    out = Projected(*(np.empty(n) for _ in range(4)))
+    cx, cy = camera.center
+    view = View(np.ascontiguousarray(camera.eye, dtype=np.float64),
+                np.ascontiguousarray(camera.rotation, dtype=np.float64), float(camera.focal),
+                float(camera.scale), float(cx), float(cy))
+    _project(pts, view, out)
+    return out.u, out.v, out.depth, out.k
 
 
 def draw_segments(camera: Camera, segments: np.ndarray, img: np.ndarray, zbuf: np.ndarray,
