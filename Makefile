@@ -28,6 +28,7 @@ run: setup
 	$(VENV)/bin/water-tank-sim $(ARGS)
 
 test: setup
+	$(VENV)/bin/ruff check water_tank_sim msg_adapters benchmarks test
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 bench: setup
@@ -36,4 +37,4 @@ bench: setup
 # Also Numba's cache: it does not notice an edited module in the kernels that inline it.
 clean:
 	rm -rf $(VENV) build install log *.egg-info
-	find water_tank_sim msg_adapters \( -name '*.nbi' -o -name '*.nbc' \) -delete
+	find water_tank_sim msg_adapters benchmarks \( -name '*.nbi' -o -name '*.nbc' \) -delete

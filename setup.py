@@ -8,7 +8,8 @@ PACKAGE = 'water_tank_sim'
 setup(
     name=PACKAGE,
     version='0.1.0',
-    packages=find_packages(exclude=['test', 'test.*', 'bench', 'bench.*']),
+    # The installed packages only: benchmarks/ and test/ stay in the checkout.
+    packages=find_packages(include=[PACKAGE, f'{PACKAGE}.*', 'msg_adapters', 'msg_adapters.*']),
     package_data={PACKAGE: ['fluids/data/*.csv']},
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),

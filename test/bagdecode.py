@@ -1,4 +1,4 @@
-"""Three independent decoders of a bag (rosbags, mcap + mcap-ros2-support, rclpy), to plain values."""
+"""Three independent decoders of a bag (rosbags, mcap-ros2-support, rclpy) to plain values."""
 
 from __future__ import annotations
 

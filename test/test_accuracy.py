@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from water_tank_sim.benchmarks import accuracy
+from benchmarks import accuracy
 from water_tank_sim.fluids import pbf
 
 # A tiny plan: two settings per model (the reference first), a few ticks each. No timing is

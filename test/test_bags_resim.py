@@ -1,4 +1,4 @@
-"""bags.resim: a recorded run is rebuilt from its bag alone, bit-identical, or the difference shown."""
+"""bags.resim: a recorded run is rebuilt from its bag, bit-identical, or the difference."""
 
 from __future__ import annotations
 

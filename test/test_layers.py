@@ -1,4 +1,4 @@
-"""Layers point one way: no import circle, config imports nothing, a config check loads no kernel."""
+"""Layers point one way: no import circle, config imports nothing, a config loads no kernel."""
 
 from __future__ import annotations
 
@@ -16,8 +16,6 @@ def _modules() -> dict[str, Path]:
     out = {}
     for pkg in PACKAGES:
         for path in sorted((ROOT / pkg).rglob('*.py')):
-            if 'benchmarks' in path.parts:  # moving out of the package (top-level benchmarks/)
-                continue
             parts = list(path.relative_to(ROOT).with_suffix('').parts)
             if parts[-1] == '__init__':
                 parts.pop()
@@ -159,3 +157,19 @@ def test_one_error_family():
     assert issubclass(InputError, SimError)
     for cls in (ConfigError, BagError, RenderError):
         assert issubclass(cls, SimError)
+
+
+def test_benchmarks_are_not_in_the_package():
+    """benchmarks/ lives beside the package (not installed); bench without it says why."""
+    from water_tank_sim import cli
+
+    assert not (ROOT / 'water_tank_sim' / 'benchmarks').exists()
+    assert cli.benchmarks_dir() == ROOT
+    code = ('import sys\n'
+            'from water_tank_sim import cli\n'
+            'cli.benchmarks_dir = lambda: None\n'
+            'sys.exit(cli.main(["bench", "perf", "--quick"]))\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         cwd=ROOT, timeout=120)
+    assert out.returncode == 2
+    assert 'source checkout' in out.stderr and 'benchmarks/' in out.stderr

@@ -201,7 +201,8 @@ def test_pause_step_reset_and_clock(ros, start_node):
     assert len(clouds) == n_clouds, 'nothing new to publish while paused'
     assert ros.call(Trigger, 'step').success
     ros.wait_for(lambda: len(clock) == n_clock + 1, 10, 'one /clock tick after step')
-    dt_ns = (clock[-1].clock.sec - t_paused.sec) * 10**9 + clock[-1].clock.nanosec - t_paused.nanosec
+    dt_ns = ((clock[-1].clock.sec - t_paused.sec) * 10**9
+             + clock[-1].clock.nanosec - t_paused.nanosec)
     assert abs(dt_ns - 1e9 / 60) <= 1
     ros.wait_for(lambda: clouds[-1].header.stamp == clock[-1].clock, 5,
                  'cloud stamped with the sim time of its step')

@@ -46,6 +46,7 @@ def test_colcon_build_installs_executables(tmp_path):
     out = subprocess.run([str(lib / 'water-tank'), 'scenes'], env=env, capture_output=True,
                          text=True, check=True, cwd=tmp_path)
     assert 'cube_drop' in out.stdout
-    probe = subprocess.run([sys.executable, '-c', 'import water_tank_sim; print(water_tank_sim.__file__)'],
+    code = 'import water_tank_sim; print(water_tank_sim.__file__)'
+    probe = subprocess.run([sys.executable, '-c', code],
                            env=env, capture_output=True, text=True, check=True, cwd=tmp_path)
     assert probe.stdout.startswith(str(site))

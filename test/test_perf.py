@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from water_tank_sim.benchmarks import peers, perf
+from benchmarks import peers, perf
 from water_tank_sim.config import make_config
 from water_tank_sim.simulator import Simulator
 

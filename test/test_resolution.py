@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from water_tank_sim.benchmarks import accuracy, resolution
+from benchmarks import accuracy, resolution
 
 # A tiny study: pbf, two dam radii (the coarser one and the scene default's resolution) and two
 # sloshing radii, short runs. No timing is asserted: the machine is shared.

@@ -253,7 +253,7 @@ def test_landing_block_leaves_no_deep_overlap():
     """A 22-layer lattice dropped onto the floor: while the impacts run up the block, no pair
     overlaps by more than 5 % of a radius at the end of any tick (0.83 r when the projection
     only saw this substep's contacts: a ball lifted from below into a pair that was not one)."""
-    from water_tank_sim.benchmarks.perf import _ball_sim
+    from benchmarks.perf import _ball_sim
 
     sim = _ball_sim(10000, 'landing')
     r = sim.cfg.radius

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from water_tank_sim.benchmarks import soak
+from benchmarks import soak
 
 
 def test_short_soak_keeps_everything_inside():

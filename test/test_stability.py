@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 
-from water_tank_sim.benchmarks import stability
+from benchmarks import stability
 from water_tank_sim.config import make_config
 from water_tank_sim.errors import ConfigError
 from water_tank_sim.simulator import Simulator

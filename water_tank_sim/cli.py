@@ -7,6 +7,7 @@ import json
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 from .bags.errors import BagError
 from .config import SPECS, make_config
@@ -308,11 +309,27 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def benchmarks_dir() -> Path | None:
+    """The checkout's top-level benchmarks/ (next to this package), or None when the package
+    is installed without its source tree (benchmarks are not part of the installed package)."""
+    root = Path(__file__).resolve().parents[1]
+    return root if (root / 'benchmarks' / '__init__.py').is_file() else None
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
-    """Run one benchmark with its own options; its exit code is the command's."""
+    """Run one benchmark of the checkout with its own options; its exit code is the command's."""
     import importlib
 
-    module = importlib.import_module(f'.benchmarks.{args.kind}', __package__)
+    root = benchmarks_dir()
+    if root is None:
+        print('water-tank: bench runs the benchmarks of a source checkout (benchmarks/ next '
+              'to water_tank_sim/), and none was found next to '
+              f'{Path(__file__).resolve().parent}; run it from a clone installed with '
+              '`make setup` (pip install -e .)', file=sys.stderr)
+        return 2
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    module = importlib.import_module(f'benchmarks.{args.kind}')
     return int(module.main(list(args.rest)) or 0)
 
 

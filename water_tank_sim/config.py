@@ -1,4 +1,4 @@
-"""Simulator configuration: one frozen, validated object per run and the single source of defaults."""
+"""Simulator configuration: one frozen, validated object per run, the single source of defaults."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Vector candidate tests for the neighbour search: LANES candidates at a time, hits compress-stored."""
+"""Vector candidate tests of the neighbour search: hits stored compressed."""
 # Why intrinsics
 # --------------
 # The search's inner loop tests a particle a against a run of candidate slots b and appends

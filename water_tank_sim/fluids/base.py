@@ -465,7 +465,8 @@ class FluidModel:
         pair_drift_bound: the two largest displacements relative to the common motion) they
         still hold every pair closer than h, which is all the kernels use (each pair loop skips
         r >= h). Rebuilt when the count changed or particles moved further (a reset, a spawn or
-        a teleport trips the same test). The decision depends on the state only, so runs stay deterministic; the extra
+        a teleport trips the same test). The decision depends on the state only, so runs stay
+        deterministic; the extra
         rows do change how each row's sum is grouped (fastmath), so results differ in the last
         bits from a search every substep. With ``margin`` the rows must hold every pair closer
         than (1 + margin) h (rebuilt once pairs may have moved by (skin - margin) h).

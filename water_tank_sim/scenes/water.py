@@ -2,7 +2,7 @@
 
 # Every scene places water as a simple cubic lattice of spacing d = 2 r: as many whole d^3
 # cells as fit in the water region, the first centres r from the walls, so the volume is
-# n d^3 and the lattice starts at the rest density (see fluids/base.py); the defaults are sized so the
+# n d^3 and the lattice starts at the rest density (fluids/base.py); the defaults are sized so the
 # cells fill the regions exactly. The jitter is seeded (sim.rng): same seed, same run.
 # Scene events (the tilt command, the nozzle) run through Scene.on_tick at the start of a tick.
 

@@ -101,7 +101,7 @@ def dam_case(sim: Any, t0: float, window: float, directory: str) -> dict[str, An
         radius [m], tank (3,) inner size [m], first (3,) lattice centre [m, tank frame], counts
         (3,) lattice points per axis, n their product, pbf_iterations, t0, window, dir.
     """
-    from ..scenes.water import tank_box
+    from water_tank_sim.scenes.water import tank_box
 
     cfg = sim.cfg
     r = cfg.radius
@@ -220,6 +220,9 @@ def run(case: dict[str, Any], method: str, threads: int, boundary: str = 'volume
         job.write_text(json.dumps({'case': case, 'method': method, 'boundary': boundary,
                                    'result': str(result)}))
         try:
+            # benchmarks/ is not installed: the child finds it where this module is.
+            root = str(Path(__file__).resolve().parents[1])
+            env['PYTHONPATH'] = os.pathsep.join(filter(None, [root, env.get('PYTHONPATH')]))
             proc = subprocess.run([sys.executable, '-m', __name__, str(job)], env=env,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                   text=True, timeout=timeout)

@@ -26,8 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..config import make_config
-from ..fluids import dambreak, sloshing
+from water_tank_sim.config import make_config
+from water_tank_sim.fluids import dambreak, sloshing
 
 MODELS = ('pbf', 'clavet')
 CASES = ('dam_break', 'slosh')
@@ -159,7 +159,7 @@ def warm_up(models: tuple[str, ...]) -> None:
 
 def pareto(points: list[tuple[float, float]]) -> list[bool]:
     """Which (cost, error) points no other point dominates (finite ones only)."""
-    from .accuracy import pareto as _pareto
+    from benchmarks.accuracy import pareto as _pareto
 
     return _pareto(points)
 
@@ -330,7 +330,8 @@ def plot(rows: list[ResRow], path: Path) -> bool:
         sel = [r for r in rows if r.setting.model == m and r.setting.case == c]
         _panel(draw, font, sel, f'{m}: {PANEL_TITLE[c]}',
                (k % cols) * PANEL[0], (k // cols) * PANEL[1])
-    legend = ('label: particles / mean substeps per tick   filled: Pareto-best   ring: scene default   '
+    legend = ('label: particles / mean substeps per tick   filled: Pareto-best   '
+              'ring: scene default   '
               'green line: Pareto front   colour: substep floor (blue: scene, red: finer)')
     draw.text((MARGIN[0], PANEL[1] * nrows + 4), legend, fill=(0, 0, 0), font=font)
     img.save(path, optimize=True)

@@ -1,4 +1,4 @@
-"""Performance benchmark: neighbour search against cKDTree, full steps by stage, the memory floor."""
+"""Performance benchmark: neighbour search vs cKDTree, full steps by stage, the memory floor."""
 
 # Everything is measured side by side in one run and reported as ratios, because this machine
 # is shared and noisy: a ratio of two timings taken a second apart survives load that makes
@@ -44,10 +44,10 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
-from .. import octree, scenes
-from ..config import make_config
-from ..simulator import Simulator
-from . import peers
+from water_tank_sim import octree, scenes
+from water_tank_sim.config import make_config
+from water_tank_sim.simulator import Simulator
+from benchmarks import peers
 
 BYTES_PER_PARTICLE_SUBSTEP = 112
 
@@ -237,7 +237,7 @@ def bench_node_overhead(sizes: list[int], repeat: int, run_ticks: int = 30) -> l
     import msg_adapters as ma
     from rclpy.serialization import serialize_message
 
-    from .. import outputs
+    from water_tank_sim import outputs
 
     types = ma.rclpy_types()
     rows = []
@@ -391,7 +391,7 @@ def _cloud_s(sim: Simulator, repeat: int) -> float:
     import msg_adapters as ma
     from rclpy.serialization import serialize_message
 
-    from .. import outputs
+    from water_tank_sim import outputs
 
     types = ma.rclpy_types()
 

@@ -11,9 +11,9 @@ import argparse
 import os
 import time
 
-from ..config import make_config
-from ..quaternion import quat_from_axis_angle
-from ..simulator import Simulator
+from water_tank_sim.config import make_config
+from water_tank_sim.quaternion import quat_from_axis_angle
+from water_tank_sim.simulator import Simulator
 
 ATTITUDES = [quat_from_axis_angle([1.0, 0.0, 0.0], 0.0),
              quat_from_axis_angle([1.0, 0.0, 0.0], 0.6),
@@ -69,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     grew = r['rss_end_mb'] - r['rss_start_mb']
     print(f"soak: {r['duration_s']:.0f} s simulated in {r['wall_s']:.0f} s, {r['particles']} "
           f"particles ({r['spawned']} spawned), escaped ticks {r['escaped_ticks']}, non-finite "
-          f"ticks {r['nonfinite_ticks']}, capacity {args.max_particles}, RSS {r['rss_start_mb']:.1f} -> {r['rss_end_mb']:.1f} MB "
+          f"ticks {r['nonfinite_ticks']}, capacity {args.max_particles}, "
+          f"RSS {r['rss_start_mb']:.1f} -> {r['rss_end_mb']:.1f} MB "
           f"({grew:+.1f}), final overlap {100 * r['max_overlap_fraction']:.2f} % of a diameter")
     ok = r['escaped_ticks'] == 0 and r['nonfinite_ticks'] == 0 and grew < 0.1 * r['rss_start_mb']
     return 0 if ok else 1

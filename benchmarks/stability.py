@@ -24,9 +24,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import make_config
-from ..fluids import sloshing
-from ..simulator import Simulator
+from water_tank_sim.config import make_config
+from water_tank_sim.fluids import sloshing
+from water_tank_sim.simulator import Simulator
 
 # The sloshing cases' tank is level and still from here [s]: the scene's tilt time, the hold
 # and the slew back (sloshing.SETTLE_AFTER_LEVEL).

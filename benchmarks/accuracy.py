@@ -44,12 +44,12 @@ from typing import Any
 
 import numpy as np
 
-from .. import integrate, walls
-from . import resolution
-from ..config import SPEC_BY_NAME, make_config
-from ..fluids import measures
-from ..scenes.water import dam_measures
-from ..simulator import Simulator
+from water_tank_sim import integrate, walls
+from benchmarks import resolution
+from water_tank_sim.config import SPEC_BY_NAME, make_config
+from water_tank_sim.fluids import measures
+from water_tank_sim.scenes.water import dam_measures
+from water_tank_sim.simulator import Simulator
 
 MODELS = ('balls', 'pbf', 'clavet')
 SCENE = {'balls': 'cube_drop', 'pbf': 'dam_break', 'clavet': 'dam_break_clavet'}
@@ -897,7 +897,8 @@ def plot(rows: list[Row], path: Path) -> bool:
         _panel(draw, font, [r for r in rows if r.setting.model == model], model,
                k * PANEL[0])
     legend = ('circle: grid (CFL on)   triangle: cfl 0   square: reference   filled: '
-              'Pareto-best   ring: scene default   green line: front in time and primary error   grey line: noise '
+              'Pareto-best   ring: scene default   green line: front in time and primary error   '
+              'grey line: noise '
               'floor (reference vs its perturbed copy)')
     draw.text((MARGIN[0], PANEL[1] + 4), legend, fill=(0, 0, 0), font=font)
     img.save(path, optimize=True)
