@@ -345,7 +345,7 @@ def test_chunked_counting_sort_equals_the_serial_one(nch):
     n, ncell = 10_007, 3000
     key = rng.integers(0, ncell // 2, n) * 2  # every odd cell empty
     ref_start, ref_idx = np.empty(ncell + 2, np.int64), np.empty(n, np.int64)
-    cellgrid._counting_sort(key, ncell, ref_start, ref_idx)
+    cellgrid.counting_sort(key, ncell, ref_start, ref_idx)
     start, idx = np.empty(ncell + 2, np.int64), np.empty(n, np.int64)
     cellgrid._counting_sort_chunks(key, ncell, start, idx, nch)
     np.testing.assert_array_equal(start, ref_start)

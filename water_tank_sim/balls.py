@@ -28,6 +28,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
+from .cellgrid import counting_sort
 from .walls import project_wall_particle, solve_wall_particle
 
 # Fused multiply-adds only (no reassociation, no NaN/inf assumptions): shorter dependency
@@ -406,16 +407,8 @@ def height_order(pos, pi, pj, layer):
     if not nb_ <= 4 * m + 16:  # degenerate layer size: one layer
         nb_ = 1
     inv = 1.0 / layer if nb_ > 1 else 0.0
-    count = np.zeros(2 * nb_ + 1, np.int64)
     bucket = kind  # reused: the (layer, kind) bucket of each pair
     for p in range(m):
-        b = 2 * min(int((zs[p] - zlo) * inv), nb_ - 1) + kind[p]
-        bucket[p] = b
-        count[b + 1] += 1
-    for b in range(2 * nb_):
-        count[b + 1] += count[b]
-    for p in range(m):
-        b = bucket[p]
-        order[count[b]] = p
-        count[b] += 1
+        bucket[p] = 2 * min(int((zs[p] - zlo) * inv), nb_ - 1) + kind[p]
+    counting_sort(bucket, 2 * nb_, np.empty(2 * nb_ + 2, np.int64), order)
     return order

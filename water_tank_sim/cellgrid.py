@@ -58,10 +58,11 @@ def _cell_index(p, lo, inv_cs, nx, ny, nz, key):
 
 
 @nb.njit(cache=True, error_model='numpy')
-def _counting_sort(key, ncell, cstart, sidx):
-    """Stable counting sort by cell: cstart (ncell + 2,) first sorted index per cell (with a
-    sentinel cell past the end), sidx the original index of each sorted slot. Only the index
-    is scattered here (serial); _gather_sorted copies the rest in parallel."""
+def counting_sort(key, ncell, cstart, sidx):
+    """The package's stable counting sort, by key in 0..ncell-1 (a cell, a row, a bucket):
+    cstart (ncell + 2,) first sorted index per key (with a sentinel key past the end), sidx
+    the original index of each sorted slot. Only the index is scattered here (serial); the
+    callers gather what they need (_gather_sorted copies the rest in parallel)."""
     cstart[:] = 0
     n = key.shape[0]
     for i in range(n):
@@ -78,7 +79,7 @@ def _counting_sort(key, ncell, cstart, sidx):
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
 def _counting_sort_chunks(key, ncell, cstart, sidx, nch):
-    """_counting_sort's result (a stable sort has only one) from nch chunks of the input in
+    """counting_sort's result (a stable sort has only one) from nch chunks of the input in
     parallel: per-chunk cell counts, chunk-major offsets within each cell, parallel scatters.
     ~0.6x the serial sort at 1M on 2 threads; slower below ~300k (the count table's setup)."""
     n = key.shape[0]
@@ -237,17 +238,11 @@ def sort_small(a, lo, hi):
 @nb.njit(cache=True, error_model='numpy')
 def _sort_pairs(pi, pj, n, out_i, out_j):
     """Pairs sorted by (i, j): a counting sort by i, then each (short) row by j."""
-    start = np.zeros(n + 1, np.int64)
-    for p in range(pi.shape[0]):
-        start[pi[p] + 1] += 1
-    for i in range(n):
-        start[i + 1] += start[i]
-    fill = start[:n].copy()
-    for p in range(pi.shape[0]):
-        i = pi[p]
-        s = fill[i]
-        fill[i] = s + 1
-        out_j[s] = pj[p]
+    start = np.empty(n + 2, np.int64)
+    perm = np.empty(pi.shape[0], np.int64)
+    counting_sort(pi, n, start, perm)
+    for s in range(pi.shape[0]):
+        out_j[s] = pj[perm[s]]
     for i in range(n):
         a = start[i]
         b = start[i + 1]
@@ -332,7 +327,7 @@ def _sorted_grid(p, r, extra, plo, cs, dims, r_equal):
     if n >= PARALLEL_SORT_MIN and ncell <= 2 * n and threads > 1:
         _counting_sort_chunks(key, ncell, cstart, sidx, threads)
     else:
-        _counting_sort(key, ncell, cstart, sidx)
+        counting_sort(key, ncell, cstart, sidx)
     if r_equal >= 0.0:
         sr = np.empty(0, np.float64)
         extra = (r_equal + r_equal) + extra  # the brute force's (r_i + r_j) + extra
@@ -428,20 +423,6 @@ def grid_csr(p, r, extra, plo, cs, dims, r_equal=-1.0):
     return start, nbr
 
 
-@nb.njit(cache=True, error_model='numpy')
-def _order_by_key(key, ncell, order):
-    """Stable counting sort of indices by key: order[s] = the index in sorted slot s."""
-    count = np.zeros(ncell + 1, np.int64)
-    for i in range(key.shape[0]):
-        count[key[i] + 1] += 1
-    for k in range(ncell):
-        count[k + 1] += count[k]
-    for i in range(key.shape[0]):
-        k = key[i]
-        order[count[k]] = i
-        count[k] += 1
-
-
 def spatial_order(p, cell):
     """Permutation of the points (n, 3) [m] into cell order: cells of edge ``cell`` [m] over
     their bounding box, z slowest, x fastest; stable (points of a cell keep their order).
@@ -468,7 +449,7 @@ def spatial_order(p, cell):
     nx, ny, nz = (int(d) for d in dims)
     key = np.empty(n, np.int64)
     _cell_index(p, lo, 1.0 / cs, nx, ny, nz, key)
-    _order_by_key(key, nx * ny * nz, order)
+    counting_sort(key, nx * ny * nz, np.empty(nx * ny * nz + 2, np.int64), order)
     return order
 
 

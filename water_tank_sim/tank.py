@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from msg_adapters.geometry import safe_norm
 
 from .errors import InputError
 from .quaternion import quat_conj, quat_integrate, quat_mul, quat_to_axis_angle, quat_to_matrix
@@ -300,16 +301,6 @@ class TankDriver:
         tank.omega = omega
         tank.velocity = vel
         return status
-
-
-def safe_norm(v: np.ndarray) -> float:
-    """Euclidean norm of a finite vector, computed on v / max|v_i| so that its squares cannot
-    overflow (inf only when the norm itself exceeds float64)."""
-    scale = float(np.max(np.abs(v))) if np.size(v) else 0.0
-    if scale == 0.0 or not np.isfinite(scale):
-        return scale
-    u = np.asarray(v, dtype=np.float64) / scale
-    return scale * float(np.sqrt(np.dot(u, u)))
 
 
 def clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:

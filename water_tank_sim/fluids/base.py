@@ -371,6 +371,8 @@ class FluidModel:
         self.shift = wall_shift('poly6', self.spacing, self.h)
         self.last_error = (0.0, 0.0)
         self._known = 0
+        self._relaxed = 0        # rows already relaxed (settle_new)
+        self.rest_iterations = 0  # passes of the last relax_new
         self._nbr: tuple[np.ndarray, np.ndarray] | None = None
         self._nbr_pos = np.zeros((cap, 3))  # positions the Verlet rows were built on
         self._nbr_n = -1                     # their particle count (-1: none)
@@ -387,6 +389,8 @@ class FluidModel:
     def reset(self) -> None:
         """Forget per-run state (the simulator calls this before populating)."""
         self._known = 0
+        self._relaxed = 0
+        self.rest_iterations = 0
         self._nbr = None
         self._nbr_n = -1
         self._cut_n = -1
@@ -410,11 +414,26 @@ class FluidModel:
             self._known = st.n
 
     def settle_new(self) -> None:
-        """Make newly spawned rows fluid (the scenes call this right after spawning water).
+        """Make newly spawned rows fluid and place them at the model's rest (relax_new).
 
-        Here only adopt(); a model whose initial state stores energy places them (clavet).
+        Called by the water scenes right after they spawn, and at the start of every substep
+        (spawns from elsewhere); never from a measure, so metrics() does not move particles.
+        Rows are relaxed once: rest_iterations holds the passes of the last relax_new.
         """
         self.adopt()
+        n = self.ctx.state.n
+        if n < self._relaxed:
+            self._relaxed = 0
+        if n > self._relaxed:
+            self.rest_iterations = self.relax_new(self._relaxed)
+            self._relaxed = n
+
+    def relax_new(self, first: int) -> int:
+        """Move the new rows first..n to the model's rest state; returns the passes made.
+
+        Here nothing (0): a model whose spawned lattice stores energy overrides it.
+        """
+        return 0
 
     def substep(self, dt: float) -> None:
         """One substep of dt seconds: the whole pipeline of this model."""

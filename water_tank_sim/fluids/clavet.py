@@ -428,8 +428,6 @@ class Clavet(FluidModel):
         self.shift2 = wall_shift('clavet2', self.spacing, self.h, scale)
         self.shift3 = wall_shift('clavet3', self.spacing, self.h, scale)
         self.tank_height = float(np.ptp(ctx.tank.vertices[:, 2]))
-        self.rest_iterations = 0  # passes of the last relax_new
-        self._relaxed = 0  # rows already relaxed
 
     @property
     def sound_speed(self) -> float:
@@ -445,22 +443,6 @@ class Clavet(FluidModel):
         super().reset()
         self.rho_hat[:] = 0.0
         self.rho_near_hat[:] = 0.0
-        self.rest_iterations = 0  # passes of the last relax_new
-        self._relaxed = 0  # rows already relaxed
-
-    def settle_new(self) -> None:
-        """Adopt new rows and relax their positions to the model's rest (relax_new).
-
-        Called by the water scenes right after they spawn, and at the start of every substep
-        (spawns from elsewhere); never from a measure, so metrics() does not move particles.
-        """
-        self.adopt()
-        n = self.ctx.state.n
-        if n < self._relaxed:
-            self._relaxed = 0
-        if n > self._relaxed:
-            self.rest_iterations = self.relax_new(self._relaxed)
-            self._relaxed = n
 
     def relax_new(self, first: int) -> int:
         """Move rows first..n (the others fixed) until they store almost no energy.

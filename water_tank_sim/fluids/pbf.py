@@ -320,34 +320,20 @@ class PBF(FluidModel):
         self.lambda_ref = 1.0 / self.denominator0
         self.scorr_w = float(poly6_np(SCORR_DQ * self.h, self.h))
         self.last_iterations = 0
-        self.rest_iterations = 0  # passes of the last relax() of new water
-        self._relaxed = 0  # rows already relaxed
 
     def reset(self) -> None:
         super().reset()
         self.lam[:] = 0.0
         self.lam_sum[:] = 0.0
         self.last_iterations = 0
-        self.rest_iterations = 0
-        self._relaxed = 0
 
-    def settle_new(self) -> None:
-        """Adopt new rows and relax them to the rest density (relax(): positions only).
-
-        Called by the water scenes right after they spawn and at the start of every substep
-        (spawns from elsewhere); never from a measure. Why: the solver removes any compression
-        within one substep and the velocity update turns that move into a speed ~ C h / dt, so
-        compression present before the water moves (the lattice's second layer at a wall,
-        +0.15 % per wall, the spawn jitter, up to +1.4 %) would start still water moving, the
-        faster the smaller the substep.
-        """
-        self.adopt()
-        n = self.ctx.state.n
-        if n < self._relaxed:
-            self._relaxed = 0
-        if n > self._relaxed:
-            self.rest_iterations = self.relax(self._relaxed)
-            self._relaxed = n
+    def relax_new(self, first: int) -> int:
+        """New rows to the rest density (relax(): positions only). Why: the solver removes any
+        compression within one substep and the velocity update turns that move into a speed
+        ~ C h / dt, so compression present before the water moves (the lattice's second layer
+        at a wall, +0.15 % per wall, the spawn jitter, up to +1.4 %) would start still water
+        moving, the faster the smaller the substep."""
+        return self.relax(first)
 
     def relax(self, first: int = 0, tol: float = REST_TOL, max_iter: int = REST_MAX_ITER
               ) -> int:
