@@ -783,7 +783,7 @@ def _model_note(model: str, plan: Plan) -> str:
             f'itself ({plan.settle_duration:g} s, stopped, then {plan.rest_duration:g} s free).')
     if model == 'clavet':
         sim = Simulator(make_config({'scene': SCENE['clavet'], **DAM}))
-        speed = getattr(sim.fluid, 'speed_of_sound', None)
+        speed = getattr(sim.fluid, 'sound_speed', None)
         c = f'c = {speed():.1f} m/s at the dam size, ' if callable(speed) else ''
         note += (f' Clavet needs at least {clavet_floor()} substeps per tick for stability '
                  f'({c}min_substeps); a smaller `substeps` (the scene default is '

@@ -200,7 +200,7 @@ def test_pressure_grows_with_depth(settled, model):
         top = measures.surface_fit(sim.state.pos[:n], f.spacing)['surface_height_m']
         squeeze = float(np.mean(f.rho_hat[:n][deep])) / f.rho0_hat - 1
         assert squeeze == pytest.approx(9.81 * float(np.mean(top - z[deep]))
-                                        / f.speed_of_sound() ** 2, rel=0.5)
+                                        / f.sound_speed() ** 2, rel=0.5)
 
 
 def test_pbf_reports_density_error_every_substep():
@@ -373,13 +373,13 @@ def test_clavet_sound_speed_is_a_property_of_the_fluid():
     """c = sqrt(fluid_stiffness) 10 sqrt(2 g H) (H the tank height), whatever the time step;
     a tick too long for it gets the substeps it needs, or is refused with the reason."""
     ref = still('clavet').fluid
-    assert ref.sound_speed == pytest.approx(10 * math.sqrt(2 * 9.81 * 0.4))
+    assert ref.sound_speed0 == pytest.approx(10 * math.sqrt(2 * 9.81 * 0.4))
     for kw in ({'rate_hz': 10.0, 'max_substeps': 256}, {'substeps': 2}, {'substeps': 50}):
         other = still('clavet', **kw)
-        assert other.fluid.speed_of_sound() == ref.speed_of_sound()
+        assert other.fluid.sound_speed() == ref.sound_speed()
         assert other.fluid.kappa(other.cfg.dt / other.substeps_for_tick()) <= clavet.KAPPA_MAX
-    assert still('clavet', fluid_stiffness=9.0).fluid.speed_of_sound() == pytest.approx(
-        3 * ref.speed_of_sound())
+    assert still('clavet', fluid_stiffness=9.0).fluid.sound_speed() == pytest.approx(
+        3 * ref.sound_speed())
     with pytest.raises(ConfigError, match=r'rate_hz=1 needs \d+ substeps per tick'):
         still('clavet', rate_hz=1.0)
     slow = still('clavet', rate_hz=1.0, max_substeps=4096)

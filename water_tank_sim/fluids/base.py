@@ -40,7 +40,7 @@ _NO_CLEAR = np.empty(0)  # clamp_inside records no clearances for the fluid pass
 # ones). Both kernels fall smoothly to 0 at h and a solve moves particles by << h, so a pair
 # that enters the support during the substep's iterations is negligible (W(0.95 h) ~ 1e-3
 # W(0)); a skin would only make every pass slower, unless the rows are reused over several
-# substeps (neighbours_reused; clavet reads them through the two-level cut_rows). PBF moves
+# substeps (neighbors_reused; clavet reads them through the two-level cut_rows). PBF moves
 # ~0.1 h per substep (relative, the two fastest particles), so Verlet rows do not pay there:
 # measured, the search saved was spent again in the first pass over the longer rows.
 NEIGHBOUR_SKIN = 0.0
@@ -147,7 +147,7 @@ def sph_density(x, n, mass, start, nbr, normals, offsets, h, rho0, c_f, total_f,
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def colour_gradient(x, n, mass, rho, start, nbr, normals, offsets, h, c_a, shift, out):
+def color_gradient(x, n, mass, rho, start, nbr, normals, offsets, h, c_a, shift, out):
     """h |grad c_i|: the colour-field gradient (Müller et al. 2003), walls completing it.
 
     c is 1 inside the fluid; sum_j (m_j / rho_j) grad W_ij (spiky) vanishes for a full
@@ -467,15 +467,15 @@ class FluidModel:
     def _gz(self) -> float:
         return self.ctx.gz()
 
-    def neighbours(self, skin: float = NEIGHBOUR_SKIN) -> tuple[np.ndarray, np.ndarray]:
+    def neighbors(self, skin: float = NEIGHBOUR_SKIN) -> tuple[np.ndarray, np.ndarray]:
         """CSR neighbour rows of the current positions within (1 + skin) h (octree)."""
         with self.ctx.timer('neighbours'):
             st = self.ctx.state
             self._nbr = neighbor_rows(st.pos, st.n, self.h * (1.0 + skin))
-            self._nbr_n = -1  # not rows that neighbours_reused() may keep
+            self._nbr_n = -1  # not rows that neighbors_reused() may keep
         return self._nbr
 
-    def neighbours_reused(self, skin: float, margin: float = 0.0
+    def neighbors_reused(self, skin: float, margin: float = 0.0
                           ) -> tuple[np.ndarray, np.ndarray]:
         """CSR rows within (1 + skin) h of the positions they were built on (a Verlet list).
 
@@ -507,7 +507,7 @@ class FluidModel:
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray, np.ndarray]:
         """Rows for a pair pass at the current positions, from a two-level Verlet list.
 
-        Level 1 is neighbours_reused(skin): rows of reach (1 + skin) h from a search. Level 2
+        Level 1 is neighbors_reused(skin): rows of reach (1 + skin) h from a search. Level 2
         are the level-1 entries within (1 + cut) h of the positions x_c they were cut on, each
         row in level-1 (ascending) order: nbr[start[i]:stop[i]] (int32, in level 1's slots).
         While no pair can have moved by more than cut h since x_c (pair_drift_bound) level 2
@@ -527,7 +527,7 @@ class FluidModel:
                     and pair_drift_bound(st.pos, self._cut_pos, n) <= cut * self.h)
         if kept:
             return self._nbr[0], self._cut_stop, self._cut_keep, False, NO_KEEP, NO_STOP
-        start, vnbr = self.neighbours_reused(skin, cut)
+        start, vnbr = self.neighbors_reused(skin, cut)
         with self.ctx.timer('neighbours'):
             if self._cut_keep.shape[0] < vnbr.shape[0] or self._cut_stop.shape[0] != n:
                 self._cut_keep = np.empty(vnbr.shape[0], ROW_DTYPE)
@@ -570,7 +570,7 @@ class FluidModel:
         rho = np.empty(n)
         self.density(start, nbr, rho)
         grad = np.empty(n)
-        colour_gradient(st.pos, n, st.mass, rho, start, nbr, tk.world_normals, tk.world_offsets,
+        color_gradient(st.pos, n, st.mass, rho, start, nbr, tk.world_normals, tk.world_offsets,
                         self.h, self.spiky_wall.A, self.shift, grad)
         band = np.empty(n, dtype=np.bool_)
         seeds = (grad > measures.SURFACE_GRAD) | (rho < measures.SPARSE_DENSITY * self.rho0)

@@ -404,8 +404,8 @@ class Clavet(FluidModel):
 
     Attributes:
         rho0_hat, rho_near0_hat: rest kernel sums of (1 - q)^2, (1 - q)^3 (lattice, self out).
-        sound_speed: c0 [m/s], the sound speed at fluid_stiffness 1 (10 sqrt(2 g H), H the
-            tank's inner height); speed_of_sound() is c at the current stiffness.
+        sound_speed0: c0 [m/s], the sound speed at fluid_stiffness 1 (10 sqrt(2 g H), H the
+            tank's inner height); sound_speed() is c at the current stiffness.
         rest_iterations: passes the last relaxation of new water took (relax_new).
     """
 
@@ -430,14 +430,14 @@ class Clavet(FluidModel):
         self.tank_height = float(np.ptp(ctx.tank.vertices[:, 2]))
 
     @property
-    def sound_speed(self) -> float:
+    def sound_speed0(self) -> float:
         """c0 = MACH_FACTOR sqrt(2 g H) [m/s]: the sound speed at fluid_stiffness 1."""
         g = max(self.ctx.cfg.gravity, G_MIN)
         return MACH_FACTOR * math.sqrt(2.0 * g * self.tank_height)
 
-    def speed_of_sound(self) -> float:
+    def sound_speed(self) -> float:
         """c = sqrt(fluid_stiffness) c0 [m/s] (k is proportional to fluid_stiffness)."""
-        return self.sound_speed * math.sqrt(self.ctx.cfg.fluid_stiffness)
+        return self.sound_speed0 * math.sqrt(self.ctx.cfg.fluid_stiffness)
 
     def reset(self) -> None:
         super().reset()
@@ -454,7 +454,7 @@ class Clavet(FluidModel):
         st = self.ctx.state
         n = st.n
         cw = self.walls()
-        dt_r = math.sqrt(REST_KAPPA) * self.h / self.speed_of_sound()
+        dt_r = math.sqrt(REST_KAPPA) * self.h / self.sound_speed()
         k, k_near, _, _ = self.constants()
         g = max(self.ctx.cfg.gravity, G_MIN)
         allowed = REST_TOL * float(st.mass[first:n].sum()) * g * self.tank_height
@@ -500,17 +500,17 @@ class Clavet(FluidModel):
 
         P = k (rho - rho0) is an acceleration scale (D = dt^2 P (1 - q) is a displacement).
         """
-        c = self.speed_of_sound()
+        c = self.sound_speed()
         k = 4.0 * c * c / (self.h * self.rho0_hat ** 2)
         return k, NEAR_RATIO * k, self.ctx.cfg.clavet_sigma * c / self.h, BETA / self.h
 
     def kappa(self, dt_sub: float) -> float:
         """Stiffness number (c dt_sub / h)^2 of a substep of dt_sub seconds."""
-        return (self.speed_of_sound() * dt_sub / self.h) ** 2
+        return (self.sound_speed() * dt_sub / self.h) ** 2
 
     def min_substeps(self, dt: float) -> int:
         """Substeps per tick that keep (c dt_sub / h)^2 <= KAPPA_MAX at the current stiffness."""
-        c = self.speed_of_sound()
+        c = self.sound_speed()
         return max(1, math.ceil(dt * c / (math.sqrt(KAPPA_MAX) * self.h) - 1e-9))
 
     def _substep(self, dt: float) -> None:
@@ -585,7 +585,7 @@ class Clavet(FluidModel):
     def metrics(self) -> dict:
         out = super().metrics()
         k, k_near, _, _ = self.constants()
-        out['sound_speed_m_s'] = self.speed_of_sound()
+        out['sound_speed_m_s'] = self.sound_speed()
         out['clavet_k'] = k
         out['clavet_k_near'] = k_near
         return out

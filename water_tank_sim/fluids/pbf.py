@@ -375,7 +375,7 @@ class PBF(FluidModel):
         with self.ctx.timer('integrate'):
             base.predict(st.pos, st.vel, self.xprev, n, self._gz(), dt)
             self.project()
-        start, nbr = self.neighbours()
+        start, nbr = self.neighbors()
         with self.ctx.timer('density_solve'):
             pw, sw = self.poly6_wall, self.spiky_wall
             normals, offsets = tk.world_normals, tk.world_offsets
