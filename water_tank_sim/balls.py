@@ -139,7 +139,7 @@ def pair_contacts(spheres, pi, pj, params, contacts):
             continue  # beyond the skin: no root, no divide
         # Nor for a pair that cannot be a contact at any approach speed: (v_spec - vn) h
         # is below (v_spec + |dv|_1) h, so a gap beyond that is neither a contact nor an
-        # impact (the side neighbours of a resting lattice, 0.76x for the whole pass).
+        # impact (the side neighbours of a resting lattice: most candidates of a pile).
         dv1 = (abs(vel[j, 0] - vel[i, 0]) + abs(vel[j, 1] - vel[i, 1])
                + abs(vel[j, 2] - vel[i, 2]))
         rc = rr + (v_spec + dv1) * h
@@ -153,7 +153,7 @@ def pair_contacts(spheres, pi, pj, params, contacts):
               + (vel[j, 2] - vel[i, 2]) * nz)
         # The tests below are written as one compare each (max/min compile to selects, and
         # a - b < 0 is exactly a < b): "overlapping" alone is a coin flip in a landing
-        # block, and LLVM tests it first if it is a branch of its own (0.85x for the pass).
+        # block, and LLVM tests it first if it is a branch of its own (a mispredict each).
         if max(gap, vn + v_rest) < 0.0:
             # Impact: a binary collision with the current velocities (Poisson/Newton for one
             # pair, e <= 1), applied pair by pair, so no impact can add energy; afterwards the
@@ -380,9 +380,8 @@ def height_order(pos, pi, pj, layer):
     their order), i.e. a counting sort over (layer, kind) instead of a full float sort.
 
     The kind key is for speed: a stacked pair in a pile presses (an active contact), a side
-    pair mostly does not, so grouping them keeps the sweeps' branches predictable (0.73x for
-    a landing block's solve). Solving a layer's side pairs before the pairs that carry it up
-    keeps the sweep bottom-up.
+    pair mostly does not, so grouping them keeps the sweeps' branches predictable. Solving a
+    layer's side pairs before the pairs that carry it up keeps the sweep bottom-up.
     """
     m = pi.shape[0]
     order = np.empty(m, np.int64)

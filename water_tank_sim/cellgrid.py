@@ -17,7 +17,7 @@
 #
 # Output: two parallel passes over rows of cells (a cell's runs are found once for all its
 # particles), both testing LANES candidates at a time (simd.py: a vector test and a
-# compress-store, ~0.3x the time of the scalar loop). The first counts each particle's
+# compress-store, far cheaper than the scalar loop). The first counts each particle's
 # pairs; a prefix sum of the counts places them; the second writes (i, j) with original
 # indices straight into place. No slot is written by two threads, so the result does not
 # depend on the thread count. (The alternative, one pass writing into a block of slots per

@@ -57,8 +57,8 @@ _DENSE_PER_PARTICLE = 4         # ... this many keys per particle (bounds its me
 _SPAN = 4                       # cells per axis when a coarse group searches a finer level
 _RANK_SORT = 16                 # rows up to this long are sorted by rank placement
 _PRUNE_RUN = 16                 # runs longer than this are tested against each particle's reach
-# Near-uniform radii go to the single-level cell grid (cellgrid.py), 1.5-3x faster than the
-# general tree for that case; False forces the tree (tests run both).
+# Near-uniform radii go to the single-level cell grid (cellgrid.py), faster than the general
+# tree for that case (docs/decisions.md); False forces the tree (tests run both).
 GRID = True
 
 

@@ -14,8 +14,7 @@
 # out with llvm.masked.compressstore (store_pairs, store_partners): one vpcompress with
 # AVX-512; on a CPU without it LLVM expands it into per-lane conditional stores, with the same
 # result, only slower. Lane order is kept, so the hits come out in slot order, as the scalar
-# loop wrote them. The candidate tests and stores of the whole search took ~0.3x the time of
-# the scalar loop (100k-1M points, 1 thread).
+# loop wrote them (the gain over the scalar loop: docs/decisions.md).
 #
 # Callers must make LANES - 1 slots past every run readable: the sorted copies they read
 # (positions, radii, original indices) carry LANES padding slots.

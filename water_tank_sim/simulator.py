@@ -32,8 +32,8 @@ PENDING_EVERY = 6  # waiting sites look for room every this many ticks (a search
 # in a large tank): the sites then wait for room where they were asked for.
 FREE_SITES_MAX = 2_000_000
 # Below this many particles a parallel kernel costs more in thread hand-offs than it saves
-# (measured: 1,000 balls step in 12 ms on 1 thread, 11-180 ms on 2 under load), so small
-# scenes run single-threaded. Results do not depend on the thread count.
+# (docs/decisions.md, "House: numbers moved out of comments"), so small scenes run
+# single-threaded. Results do not depend on the thread count.
 PARALLEL_MIN = 20000
 # Verlet-list margin as a fraction of the smallest radius: candidates within r_i + r_j + skin +
 # margin are kept and reused until a particle has moved margin / 2.
@@ -46,9 +46,8 @@ SPECULATIVE_SPEED = 2.0
 # From this many balls the substeps work on copies of the particles gathered in cell order
 # (re-ordered at a neighbour rebuild, see REORDER_EVERY, and scattered back to the state's rows
 # after each tick): the sweeps then walk memory forwards instead of jumping between spawn-order
-# rows (0.64-0.75x the tick at 1M; 0.93-0.97x at 20k, once the sweeps got faster). Smaller
-# scenes fit in cache (no gain at 10k, 1.00-1.06x at 1k: the gather and scatter) and keep
-# working on the state itself.
+# rows. Smaller scenes fit in cache (the gather and scatter would cost more than they save)
+# and keep working on the state itself (numbers: docs/decisions.md).
 REORDER_MIN = 15_000
 # Re-order at one neighbour rebuild in this many: a landing block rebuilds every substep, and
 # the order decays far slower than that (a re-order of 1M costs ~150 ms, a third of a rebuild).

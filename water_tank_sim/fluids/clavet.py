@@ -232,7 +232,7 @@ def clavet_viscosity(x, v, n, rows, h, dt, sigma, beta, cut, v_out):
                 az -= imp * rz
             kstop[i] = o
         else:
-            # cut rows, most entries within h: no branch at all (1.5x faster); an entry at or
+            # cut rows, most entries within h: no branch at all (cheaper); an entry at or
             # beyond h gets w = 0, one at r = 0 a zero vector (r is floored at R_FLOOR h)
             for p in range(np.uint64(start[i]), np.uint64(stop[i])):
                 j = np.uint64(nbr[p])
