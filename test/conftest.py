@@ -1,4 +1,4 @@
-"""Shared fixtures: DDS confined to this machine, one ROS domain per test, node processes."""
+"""Shared fixtures and builders: DDS on this machine, a ROS domain per test, nodes, messages."""
 
 from __future__ import annotations
 
@@ -51,3 +51,18 @@ def start_node(domain, tmp_path):
     yield start
     for p in procs:
         p.stop()
+
+
+# ----------------------------------------------------------------------- shared builders
+def string_cdr(text: str) -> bytes:
+    """CDR bytes of a std_msgs/String (rosbags), as the bag writer tests write them."""
+    import msg_adapters as ma
+
+    ts = ma.rosbags_types().typestore
+    return bytes(ts.serialize_cdr(ts.types['std_msgs/msg/String'](data=text),
+                                  'std_msgs/msg/String'))
+
+
+def diag_values(box: list) -> dict[str, str]:
+    """key -> value of the last received DiagnosticArray's first status ({} before any)."""
+    return {kv.key: kv.value for kv in box[-1].status[0].values} if box else {}

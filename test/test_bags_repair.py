@@ -13,6 +13,7 @@ import pytest
 from rosbags.rosbag2 import Reader
 
 import msg_adapters as ma
+from conftest import string_cdr
 from water_tank_sim import cli
 from water_tank_sim.bags.errors import RepairError
 from water_tank_sim.bags.layout import QOS_DEFAULT
@@ -21,13 +22,8 @@ from water_tank_sim.bags.resim import resim
 from water_tank_sim.bags.writer import SplitWriter, WriterTopic, load_metadata
 
 TS = ma.rosbags_types().typestore
-STRING = TS.types['std_msgs/msg/String']
 TOPICS = [WriterTopic('/a', 'std_msgs/msg/String', (QOS_DEFAULT.to_rosbags(),))]
 MS = 1_000_000
-
-
-def _cdr(text: str) -> bytes:
-    return bytes(TS.serialize_cdr(STRING(data=text), 'std_msgs/msg/String'))
 
 
 def _texts(path) -> list[str]:
@@ -42,11 +38,11 @@ def _crashed_bag(tmp_path, storage: str, flushed: int, unflushed: int, split: bo
     w.open()
     n = 0
     for i in range(flushed):
-        w.write('/a', i * 10 * MS if split else i, _cdr(f'm{n}'))
+        w.write('/a', i * 10 * MS if split else i, string_cdr(f'm{n}'))
         n += 1
     w.flush()
     for i in range(unflushed):
-        w.write('/a', (flushed + i) * 10 * MS if split else flushed + i, _cdr(f'm{n}'))
+        w.write('/a', (flushed + i) * 10 * MS if split else flushed + i, string_cdr(f'm{n}'))
         n += 1
     crashed = tmp_path / 'bag'
     shutil.copytree(w.path, crashed)  # the disk at the moment of the kill
@@ -75,7 +71,7 @@ def test_a_truncated_mcap_chunk_is_dropped_and_reported(tmp_path):
     live = w.path / 'bag_0' / 'bag_0.mcap'
     sizes = []
     for i in range(20):
-        w.write('/a', i, _cdr(f'm{i}'))
+        w.write('/a', i, string_cdr(f'm{i}'))
         if i in (9, 19):
             w.flush()
             sizes.append(live.stat().st_size)
@@ -95,7 +91,7 @@ def test_a_finished_file_not_yet_moved_is_adopted(tmp_path):
     w = SplitWriter(tmp_path / 'live' / 'bag', TOPICS)
     w.open()
     for i in range(5):
-        w.write('/a', i, _cdr(f'm{i}'))
+        w.write('/a', i, string_cdr(f'm{i}'))
     w._split.writer.close()  # the file is complete in its scratch directory ...
     crashed = tmp_path / 'bag'
     shutil.copytree(w.path, crashed)  # ... when the process dies
@@ -111,7 +107,7 @@ def test_repair_of_a_complete_bag_rewrites_the_same_metadata(tmp_path, storage, 
                     split_duration_ns=100 * MS, custom_data={'k': 'v'})
     w.open()
     for i in range(25):
-        w.write('/a', i * 10 * MS, _cdr(f'm{i}'))
+        w.write('/a', i * 10 * MS, string_cdr(f'm{i}'))
     w.close()
     before = load_metadata(tmp_path / 'bag' / 'metadata.yaml')
     repair(tmp_path / 'bag')
@@ -236,7 +232,7 @@ def test_a_truncated_finished_mcap_is_recovered(tmp_path):
     w = SplitWriter(tmp_path / 'bag', TOPICS)
     w.open()
     for i in range(30):
-        w.write('/a', i, _cdr(f'm{i}'))
+        w.write('/a', i, string_cdr(f'm{i}'))
         if i % 10 == 9:
             w.flush()
     w.close()

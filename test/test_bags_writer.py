@@ -15,16 +15,12 @@ from water_tank_sim.bags.layout import QOS_DEFAULT
 from water_tank_sim.bags.writer import BackgroundWriter, SplitWriter, WriterTopic, load_metadata
 
 import msg_adapters as ma
+from conftest import string_cdr
 
 TS = ma.rosbags_types().typestore
-STRING = TS.types['std_msgs/msg/String']
 TOPICS = [WriterTopic('/a', 'std_msgs/msg/String', (QOS_DEFAULT.to_rosbags(),)),
           WriterTopic('/b', 'std_msgs/msg/String', ())]
 MS = 1_000_000
-
-
-def _cdr(text: str) -> bytes:
-    return bytes(TS.serialize_cdr(STRING(data=text), 'std_msgs/msg/String'))
 
 
 def _read(path) -> list[tuple[str, int, str]]:
@@ -42,7 +38,7 @@ def test_split_by_duration_lists_every_file(tmp_path, storage, version):
     w.open()
     sent = [('/a' if i % 3 else '/b', i * 25 * MS, f'm{i}') for i in range(20)]
     for topic, t, text in sent:
-        w.write(topic, t, _cdr(text))
+        w.write(topic, t, string_cdr(text))
     w.close()
     meta = load_metadata(tmp_path / 'bag' / 'metadata.yaml')
     ext = '.mcap' if storage == 'mcap' else '.db3'
@@ -63,7 +59,7 @@ def test_split_by_size_bounds_each_file(tmp_path):
     w = SplitWriter(tmp_path / 'bag', TOPICS, split_size=10_000)
     w.open()
     for i in range(50):
-        w.write('/a', i * MS, _cdr('x' * 1000))
+        w.write('/a', i * MS, string_cdr('x' * 1000))
     w.close()
     meta = load_metadata(tmp_path / 'bag' / 'metadata.yaml')
     assert len(meta['files']) == 6
@@ -118,11 +114,11 @@ def test_full_disk_mid_run_stops_recording_and_keeps_completed_files(tmp_path, m
     w = SplitWriter(tmp_path / 'bag', TOPICS, split_duration_ns=100 * MS)
     bg = BackgroundWriter(w, bytes)
     for i in range(40):
-        bg.put('/a', i * 10 * MS, _cdr(f'm{i}'))
+        bg.put('/a', i * 10 * MS, string_cdr(f'm{i}'))
     bg.close()
     assert bg.error is not None and 'no space left on device' in bg.error
     assert 'recording stopped' in bg.error
-    assert not bg.put('/a', 10**9, _cdr('late'))
+    assert not bg.put('/a', 10**9, string_cdr('late'))
     got = _read(tmp_path / 'bag')
     assert [m[2] for m in got] == [f'm{i}' for i in range(len(got))]
     assert len(got) == 25  # the footer of the last file is written after the failure
@@ -140,9 +136,9 @@ def test_full_queue_drops_outputs_counts_them_and_keeps_critical(tmp_path, monke
     w = SplitWriter(tmp_path / 'bag', TOPICS)
     bg = BackgroundWriter(w, bytes, max_items=3)
     t0 = time.perf_counter()
-    ok = [bg.put('/a', i, _cdr(f'out{i}')) for i in range(20)]
+    ok = [bg.put('/a', i, string_cdr(f'out{i}')) for i in range(20)]
     for i in range(5):
-        assert bg.put('/b', 100 + i, _cdr(f'event{i}'), critical=True)
+        assert bg.put('/b', 100 + i, string_cdr(f'event{i}'), critical=True)
     assert time.perf_counter() - t0 < 0.5  # never waits on the disk
     gate.set()
     bg.close()
@@ -157,7 +153,7 @@ def test_blocking_queue_waits_instead_of_dropping(tmp_path):
     w = SplitWriter(tmp_path / 'bag', TOPICS, storage='sqlite3')
     bg = BackgroundWriter(w, bytes, max_items=2, block=True)
     for i in range(200):
-        assert bg.put('/a', i, _cdr(f'm{i}'))
+        assert bg.put('/a', i, string_cdr(f'm{i}'))
     bg.close()
     assert bg.dropped == 0 and len(_read(tmp_path / 'bag')) == 200
 
@@ -167,7 +163,7 @@ def test_flush_makes_the_file_in_progress_recoverable(tmp_path):
     w = SplitWriter(tmp_path / 'bag', TOPICS)
     w.open()
     for i in range(10):
-        w.write('/a', i * MS, _cdr(f'm{i}'))
+        w.write('/a', i * MS, string_cdr(f'm{i}'))
     scratch = tmp_path / 'bag' / 'bag_0' / 'bag_0.mcap'
     before = scratch.stat().st_size
     w.flush()

@@ -20,6 +20,7 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from conftest import diag_values
 from rosfixtures import NodeProcess, RosClient
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Empty, SetBool, Trigger
@@ -220,10 +221,6 @@ def test_diagnostics_max_overlap_is_the_real_measure():
 
 
 # ----------------------------------------------------------------- a running node
-def _diag(box) -> dict[str, str]:
-    return {kv.key: kv.value for kv in box[-1].status[0].values} if box else {}
-
-
 class _Node:
     """One node (recording) and one client for the module's node tests."""
 
@@ -239,13 +236,13 @@ class _Node:
         self.ros.wait_for(lambda: self.clouds and self.diags, 60, 'clouds and diagnostics')
 
     def rejected(self) -> dict[str, int]:
-        return {k[len('rejected_'):]: int(v) for k, v in _diag(self.diags).items()
+        return {k[len('rejected_'):]: int(v) for k, v in diag_values(self.diags).items()
                 if k.startswith('rejected_')}
 
     def fresh_diag(self) -> dict[str, str]:
         n = len(self.diags)
         self.ros.wait_for(lambda: len(self.diags) > n, 10, 'a new diagnostics message')
-        return _diag(self.diags)
+        return diag_values(self.diags)
 
 
 NODE_PARAMS = dict(scene='cube_drop', block=[3.0, 3.0, 3.0], max_particles=300,
@@ -331,7 +328,8 @@ def test_node_takes_generated_messages_and_counts_every_refusal(node):
     # The generating client shares the 2 cores and the commanded motion makes the balls slosh
     # (more contact work per tick): a bound for "no stall", not a speed claim.
     assert rate >= 0.3 * base_rate, (rate, base_rate)
-    assert _diag(node.diags)['finite'] == 'true' and _diag(node.diags)['contained'] == 'true'
+    diag = diag_values(node.diags)
+    assert diag['finite'] == 'true' and diag['contained'] == 'true'
 
 
 def _param_msg(name: str, value) -> ParameterMsg:
@@ -430,8 +428,8 @@ def test_node_answers_every_request_of_a_burst(node):
     clients['pause'].call_async(SetBool.Request(data=False))
     ros.spin(0.3)
     clients['pause'].call_async(SetBool.Request(data=True))
-    ros.wait_for(lambda: _diag(node.diags).get('paused') == 'true', 10, 'paused again')
-    steps = int(_diag(node.diags)['steps'])
+    ros.wait_for(lambda: diag_values(node.diags).get('paused') == 'true', 10, 'paused again')
+    steps = int(diag_values(node.diags)['steps'])
     ros.spin(1.0)
     assert int(node.fresh_diag()['steps']) == steps, 'queued steps ran at the next pause'
     burst('pause', SetBool.Request(data=False))
@@ -465,7 +463,7 @@ def test_record_at_run_time_and_a_bad_path_in_diagnostics(tmp_path, domain):
         diags = ros.subscribe('diagnostics', DiagnosticArray)
         ros.wait_for(lambda: diags, 60, 'diagnostics')
         st0 = diags[-1].status[0]
-        d = _diag(diags)
+        d = diag_values(diags)
         assert st0.level == st0.WARN and d['record_recording'] == 'false', d
         assert d['record_error'] and 'not recording' in st0.message
         cli = ros.node.create_client(SetParameters, '/water_tank_sim/set_parameters')
@@ -479,11 +477,11 @@ def test_record_at_run_time_and_a_bad_path_in_diagnostics(tmp_path, domain):
         assert not set_record(str(tmp_path))  # exists: refused
         bag = tmp_path / 'live_bag'
         assert set_record(str(bag))
-        ros.wait_for(lambda: _diag(diags).get('record_recording') == 'true', 20, 'recording')
+        ros.wait_for(lambda: diag_values(diags).get('record_recording') == 'true', 20, 'recording')
         assert not diags[-1].status[0].message.startswith('not recording')
         ros.spin(1.5)
         assert set_record('')
-        ros.wait_for(lambda: 'record_recording' not in _diag(diags), 20, 'recording stopped')
+        ros.wait_for(lambda: 'record_recording' not in diag_values(diags), 20, 'recording stopped')
         report = resim(bag)
         assert report.ok and report.complete and report.compared > 10, report.summary()
         assert proc.alive()

@@ -11,6 +11,7 @@ from geometry_msgs.msg import Point, PoseStamped, Quaternion, Twist
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
+from conftest import diag_values
 from rosfixtures import latched_qos
 from rosgraph_msgs.msg import Clock
 from rclpy.qos import qos_profile_sensor_data
@@ -31,10 +32,6 @@ def _xyz(cloud) -> np.ndarray:
 
 def _width(box) -> int:
     return box[-1].width if box else -1
-
-
-def _diag(box) -> dict[str, str]:
-    return {kv.key: kv.value for kv in box[-1].status[0].values}
 
 
 def _cloud(columns: dict[str, np.ndarray]) -> PointCloud2:
@@ -128,10 +125,10 @@ def test_bad_input_is_refused_and_counted(ros, start_node):
     ros.spin(1.5)
     expected = 2 + 1 + 1 + 5  # quaternions, twist, point, clouds
     try:
-        ros.wait_for(lambda: int(_diag(diags)['rejected_total']) >= expected, 10,
+        ros.wait_for(lambda: int(diag_values(diags)['rejected_total']) >= expected, 10,
                      f'{expected} rejections counted')
     finally:
-        d = _diag(diags)
+        d = diag_values(diags)
         print({k: v for k, v in d.items() if k.startswith('rejected')})
     assert int(d['rejected_orientation']) == 2
     assert int(d['rejected_cmd_vel']) == 1
@@ -292,6 +289,6 @@ def test_recording_shows_in_diagnostics(ros, start_node, tmp_path):
     """With record:=PATH the diagnostics carry the recorder's counters."""
     start_node(scene='rain', status_period=0.3, record=str(tmp_path / 'bag'))
     diags = ros.subscribe('diagnostics', DiagnosticArray)
-    ros.wait_for(lambda: diags and int(_diag(diags).get('record_messages', '0')) > 10, 30,
+    ros.wait_for(lambda: diags and int(diag_values(diags).get('record_messages', '0')) > 10, 30,
                  'recorded messages counted in diagnostics')
-    assert _diag(diags)['record_dropped'] == '0'
+    assert diag_values(diags)['record_dropped'] == '0'
