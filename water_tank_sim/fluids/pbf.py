@@ -68,16 +68,19 @@ from __future__ import annotations
 
 import math
 import time as _time
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
 
 from .. import octree
-from . import base
+from ..walls import clamp_inside, project_walls
+from . import base, rows
 from .base import FluidModel
 from .kernels import (POLY6_NORM, SPIKY_GRAD_NORM, halfspace_even, halfspace_f,
                       lattice_offsets, poly6, poly6_np)
 
+NO_CLEAR = np.empty(0)  # clamp_inside records no clearances here
 EPS_REL = 0.01      # constraint force mixing, relative to the rest-lattice denominator
 REFERENCE_DT = 1.0 / 240.0  # [s] the substep cfg.pbf_scorr is given for
 REST_TOL = 1e-4     # relax(): new water is moved until no particle is compressed by more
@@ -87,8 +90,46 @@ R_FLOOR = 1e-9      # pair loops floor r at R_FLOOR h (a zero vector at r = 0, n
 SCORR_DQ = 0.2      # Delta q / h of the artificial pressure (Macklin: 0.1 .. 0.3); n = 4
 
 
+class WallTerms(NamedTuple):
+    """The walls as the pair passes see them: world planes normals (M, 3), offsets (M,) [m];
+    poly6's half-space F coefficients c_f and whole-support value total_f; spiky's plane
+    integral A coefficients c_a [1/m]; the continuum's shift [m] (base.wall_shift)."""
+
+    normals: np.ndarray
+    offsets: np.ndarray
+    c_f: np.ndarray
+    total_f: float
+    c_a: np.ndarray
+    shift: float
+
+
+class SolveParams(NamedTuple):
+    """Constants of the density solve: h [m]; rho0 [kg/m^3]; inv_k (1 / the rest lattice's
+    poly6 sum over rho0); eps [1/(kg m^2)] (constraint force mixing); scorr [kg m^2] (k
+    lambda_ref of the artificial pressure, 0: off); scorr_w [1/m^3] (W(Delta q))."""
+
+    h: float
+    rho0: float
+    inv_k: float
+    eps: float
+    scorr: float
+    scorr_w: float
+
+
 @nb.njit(cache=True, fastmath=True, inline='always')
-def wall_gradient(normals, offsets, xi, yi, zi, h, c_f, total_f, c_a, shift):
+def near_wall(w, xi, yi, zi, h):
+    """True if a wall's continuum reaches the particle (s + shift < h for some plane): only
+    then are the wall terms non-zero."""
+    for k in range(w.normals.shape[0]):
+        s = (w.normals[k, 0] * xi + w.normals[k, 1] * yi + w.normals[k, 2] * zi - w.offsets[k]
+             + w.shift)
+        if s < h:
+            return True
+    return False
+
+
+@nb.njit(cache=True, fastmath=True, inline='always')
+def wall_gradient(w, xi, yi, zi, h):
     """Gradient [1/m] of the walls' union term T (1 - prod_k (1 - F(s_k) / T)) with respect to
     the particle position: -sum_k A(s_k) n_k prod_{l != k} (1 - F(s_l) / T).
 
@@ -97,47 +138,59 @@ def wall_gradient(normals, offsets, xi, yi, zi, h, c_f, total_f, c_a, shift):
     a centre on or behind one plane is safe). Exact for one wall; where walls meet the region
     behind both is counted once.
     """
+    normals, offsets, shift = w.normals, w.offsets, w.shift
     m = normals.shape[0]
     gx = 0.0
     gy = 0.0
     gz = 0.0
     for k in range(m):
         s = normals[k, 0] * xi + normals[k, 1] * yi + normals[k, 2] * zi - offsets[k] + shift
-        a = halfspace_even(c_a, s, h)
+        a = halfspace_even(w.c_a, s, h)
         if a == 0.0:
             continue
         for q in range(m):
             if q != k:
                 sl = (normals[q, 0] * xi + normals[q, 1] * yi + normals[q, 2] * zi - offsets[q]
                       + shift)
-                a *= 1.0 - halfspace_f(c_f, total_f, sl, h) / total_f
+                a *= 1.0 - halfspace_f(w.c_f, w.total_f, sl, h) / w.total_f
         gx -= a * normals[k, 0]
         gy -= a * normals[k, 1]
         gz -= a * normals[k, 2]
     return gx, gy, gz
 
 
+@nb.njit(cache=True, fastmath=True, inline='always')
+def wall_density(w, xi, yi, zi, h):
+    """The walls' union T (1 - prod_k (1 - F(s_k) / T)) at the particle (dimensionless: times
+    rho0 it is the density the walls add)."""
+    out = 1.0
+    for k in range(w.normals.shape[0]):
+        s = (w.normals[k, 0] * xi + w.normals[k, 1] * yi + w.normals[k, 2] * zi - w.offsets[k]
+             + w.shift)
+        out *= 1.0 - halfspace_f(w.c_f, w.total_f, s, h) / w.total_f
+    return w.total_f * (1.0 - out)
+
+
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def pbf_lambda(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, inv_k, c_f, total_f,
-               c_a, shift, eps, rho, lam):
+def pbf_lambda(x, n, mass, inv_mass, start, nbr, walls, par, rho, lam):
     """Density, constraint and Lagrange multiplier of every particle, Eq. (1), (2), (8)-(11).
 
     Args:
         x (cap, 3) [m, world]; mass, inv_mass (cap,); start, nbr: CSR rows.
-        normals, offsets: world wall planes; h [m]; rho0 [kg/m^3].
-        inv_k: 1 / the rest lattice's poly6 sum over rho0 (KERNEL_SUM: the density is
-            normalised so that the lattice the scenes spawn is at rho0).
-        c_f, total_f: poly6 half-space F; c_a: spiky plane integral A; shift [m].
-        eps [1/(kg m^2)]: constraint force mixing.
+        walls: WallTerms (world planes); par: SolveParams (h, rho0, inv_k: the density is
+            normalised so that the lattice the scenes spawn is at rho0; eps).
         rho (cap,) out [kg/m^3]; lam (cap,) out [kg m^2].
     """
+    h = par.h
+    rho0 = par.rho0
+    inv_k = par.inv_k
+    eps = par.eps
     h2 = h * h
     c6 = POLY6_NORM / h ** 9
     cg = SPIKY_GRAD_NORM / h ** 6
     w0 = poly6(0.0, h2, c6)
     cgr = cg / rho0  # spiky's factor over rho0: one multiplication per pair, no division
     r2_floor = (R_FLOOR * h) ** 2
-    m = normals.shape[0]
     for i in nb.prange(n):
         xi = x[i, 0]
         yi = x[i, 1]
@@ -165,18 +218,19 @@ def pbf_lambda(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, inv_
             gy += f * dy
             gz += f * dz
             others += inv_mass[j] * f * f * r2
-        # the walls: the union of their half-spaces, and its gradient (wall_gradient)
-        out = 1.0
-        for k in range(m):
-            s = normals[k, 0] * xi + normals[k, 1] * yi + normals[k, 2] * zi - offsets[k] + shift
-            out *= 1.0 - halfspace_f(c_f, total_f, s, h) / total_f
-        acc += rho0 * total_f * (1.0 - out)
-        wx, wy, wz = wall_gradient(normals, offsets, xi, yi, zi, h, c_f, total_f, c_a, shift)
+        # the walls: the union of their half-spaces, and its gradient (wall_gradient); zero
+        # (skipped) where no wall's continuum reaches
+        if near_wall(walls, xi, yi, zi, h):
+            acc += rho0 * wall_density(walls, xi, yi, zi, h)
+            wx, wy, wz = wall_gradient(walls, xi, yi, zi, h)
+            gx += wx
+            gy += wy
+            gz += wz
         # normalised: the rest lattice's kernel sum is rho0 (inv_k = 1 / its poly6 sum)
         acc *= inv_k
-        gx = (gx + wx) * inv_k
-        gy = (gy + wy) * inv_k
-        gz = (gz + wz) * inv_k
+        gx *= inv_k
+        gy *= inv_k
+        gz *= inv_k
         others *= inv_k * inv_k
         rho[i] = acc
         c = acc / rho0 - 1.0
@@ -187,21 +241,21 @@ def pbf_lambda(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, inv_
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def pbf_delta(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, inv_k, c_f, total_f,
-              c_a, shift, lam, scorr, scorr_w, dx_out):
+def pbf_delta(x, n, mass, inv_mass, start, nbr, walls, par, lam, dx_out):
     """Position corrections of Eq. (12)-(14), gathered per particle.
 
     Args:
+        as pbf_lambda; par.scorr, par.scorr_w: the artificial pressure (Eq. 13).
         lam (cap,) [kg m^2]: multipliers of pbf_lambda.
-        scorr [kg m^2]: k lambda_ref of the artificial pressure (0: off); scorr_w [1/m^3]:
-            W(Delta q).
         dx_out (cap, 3) out [m].
     """
+    h = par.h
+    scorr = par.scorr
     h2 = h * h
     c6 = POLY6_NORM / h ** 9
     cg = SPIKY_GRAD_NORM / h ** 6
-    cq = c6 / scorr_w  # poly6 / W(Delta q) without a division per pair
-    cgr = cg / rho0
+    cq = c6 / par.scorr_w  # poly6 / W(Delta q) without a division per pair
+    cgr = cg / par.rho0
     r2_floor = (R_FLOOR * h) ** 2
     for i in nb.prange(n):
         xi = x[i, 0]
@@ -231,15 +285,14 @@ def pbf_delta(x, n, mass, inv_mass, start, nbr, normals, offsets, h, rho0, inv_k
             ax += f * dx
             ay += f * dy
             az += f * dz
-        if li != 0.0:
-            wx, wy, wz = wall_gradient(normals, offsets, xi, yi, zi, h, c_f, total_f, c_a, shift)
-            a = inv_mass[i] * li
-            ax += a * wx
-            ay += a * wy
-            az += a * wz
-        dx_out[i, 0] = ax * inv_k
-        dx_out[i, 1] = ay * inv_k
-        dx_out[i, 2] = az * inv_k
+        if li != 0.0 and near_wall(walls, xi, yi, zi, h):
+            wx, wy, wz = wall_gradient(walls, xi, yi, zi, h)
+            ax += wli * wx
+            ay += wli * wy
+            az += wli * wz
+        dx_out[i, 0] = ax * par.inv_k
+        dx_out[i, 1] = ay * par.inv_k
+        dx_out[i, 2] = az * par.inv_k
 
 
 @nb.njit(cache=True, parallel=True)
@@ -306,6 +359,7 @@ class PBF(FluidModel):
         self.lam = np.zeros(cap)
         self.lam_sum = np.zeros(cap)
         self.x_old = np.zeros((cap, 3))  # the iterate before (Chebyshev acceleration)
+        self.work = rows.working_copies(cap)  # the substep's cell-ordered copies (rows.py)
         # the rest lattice's poly6 sum is kernel_sum rho0 (1.0098 at h = 2 d); the solver's
         # density is divided by it, so that the lattice the scenes spawn is at rest
         self.kernel_sum = lattice_kernel_sum(self.spacing, self.h)
@@ -346,17 +400,28 @@ class PBF(FluidModel):
             self.rest_iterations = self.relax(self._relaxed)
             self._relaxed = n
 
+    def walls(self) -> WallTerms:
+        """The tank's current world planes with this model's wall continuum."""
+        tk = self.sim.tank
+        pw, sw = self.poly6_wall, self.spiky_wall
+        return WallTerms(tk.world_normals, tk.world_offsets, pw.F, float(pw.total), sw.A,
+                         float(self.shift))
+
+    def params(self, scorr: float = 0.0) -> SolveParams:
+        """The solve's constants, with the artificial pressure ``scorr`` [kg m^2]."""
+        return SolveParams(float(self.h), float(self.rho0), float(self.inv_k), float(self.eps),
+                           float(scorr), float(self.scorr_w))
+
     def relax(self, first: int = 0, tol: float = REST_TOL, max_iter: int = REST_MAX_ITER
               ) -> int:
         """Move rows first..n (the others fixed; velocities untouched) by density-constraint
         passes until no particle is compressed by more than ``tol`` (C = rho / rho0 - 1), or
         after ``max_iter`` passes. Returns the passes made."""
-        st, tk = self.sim.state, self.sim.tank
+        st = self.sim.state
         n = st.n
         if n <= first:
             return 0
-        pw, sw = self.poly6_wall, self.spiky_wall
-        normals, offsets = tk.world_normals, tk.world_offsets
+        walls, par = self.walls(), self.params(0.0)
         start, nbr = octree.neighbor_csr(st.pos, 0.0, n, extra=self.h * (1.0 + RELAX_SKIN))
         ref = st.pos[:n].copy()
         passes = 0
@@ -365,18 +430,30 @@ class PBF(FluidModel):
                 start, nbr = octree.neighbor_csr(st.pos, 0.0, n,
                                                  extra=self.h * (1.0 + RELAX_SKIN))
                 ref = st.pos[:n].copy()
-            pbf_lambda(st.pos, n, st.mass, st.inv_mass, start, nbr, normals, offsets, self.h,
-                       self.rho0, self.inv_k, pw.F, pw.total, sw.A, self.shift, self.eps,
-                       self.rho, self.lam)
+            pbf_lambda(st.pos, n, st.mass, st.inv_mass, start, nbr, walls, par, self.rho,
+                       self.lam)
             worst = float(self.rho[first:n].max()) / self.rho0 - 1.0
             if passes >= max_iter or worst <= tol:
                 return passes
-            pbf_delta(st.pos, n, st.mass, st.inv_mass, start, nbr, normals, offsets, self.h,
-                      self.rho0, self.inv_k, pw.F, pw.total, sw.A, self.shift, self.lam, 0.0,
-                      self.scorr_w, self.dx)
+            pbf_delta(st.pos, n, st.mass, st.inv_mass, start, nbr, walls, par, self.lam,
+                      self.dx)
             st.pos[first:n] += self.dx[first:n]
             self.project()
             passes += 1
+
+    def _cell_ordered(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Gather the water into self.work in the cell order of the predicted positions and
+        build its rows (rows.py): (order, start, nbr)."""
+        t0 = _time.perf_counter()
+        st = self.sim.state
+        n = st.n
+        grid = rows.grid_of(st.pos, n, self.h)
+        order = rows.cell_order(st.pos, n, grid)
+        rows.gather(order, n, st.pos, st.vel, self.xprev, st.radius, st.mass, st.inv_mass,
+                    self.work)
+        start, nbr = rows.sorted_rows(self.work.pos, n, self.h, grid)
+        self._timed('neighbours', t0)
+        return order, start, nbr
 
     def _substep(self, dt: float) -> None:
         st, tk, cfg = self.sim.state, self.sim.tank, self.sim.cfg
@@ -388,54 +465,55 @@ class PBF(FluidModel):
         base.predict(st.pos, st.vel, self.xprev, n, self._gz(), dt)
         self.project()
         self._timed('integrate', t0)
-        start, nbr = self.neighbours()
+        # the substep works on cell-ordered copies (rows.py) and scatters back at its end
+        order, start, nbr = self._cell_ordered()
+        w = self.work
         t0 = _time.perf_counter()
-        pw, sw = self.poly6_wall, self.spiky_wall
         normals, offsets = tk.world_normals, tk.world_offsets
+        walls = self.walls()
         scorr = scorr_multiplier(cfg.pbf_scorr, dt, cfg.pbf_iterations) * self.lambda_ref
+        par = self.params(scorr)
         self.lam_sum[:n] = 0.0
         rho_cheb = cfg.pbf_chebyshev
         omega = 1.0
         it = 0
         for it in range(1, cfg.pbf_iterations + 1):
-            pbf_lambda(st.pos, n, st.mass, st.inv_mass, start, nbr, normals, offsets, self.h,
-                       self.rho0, self.inv_k, pw.F, pw.total, sw.A, self.shift, self.eps,
-                       self.rho, self.lam)
+            pbf_lambda(w.pos, n, w.mass, w.inv_mass, start, nbr, walls, par, w.rho, self.lam)
             if cfg.pbf_tolerance > 0.0:
-                mean, _ = base.compression_error(self.rho, n, self.rho0)
+                mean, _ = base.compression_error(w.rho, n, self.rho0)
                 if mean < cfg.pbf_tolerance:
                     it -= 1
                     break
-            pbf_delta(st.pos, n, st.mass, st.inv_mass, start, nbr, normals, offsets, self.h,
-                      self.rho0, self.inv_k, pw.F, pw.total, sw.A, self.shift, self.lam, scorr,
-                      self.scorr_w, self.dx)
+            pbf_delta(w.pos, n, w.mass, w.inv_mass, start, nbr, walls, par, self.lam, self.dx)
             if rho_cheb > 0.0:
                 if it == 1:
-                    self.x_old[:n] = st.pos[:n]
+                    self.x_old[:n] = w.pos[:n]
                 omega = chebyshev_omega(it, rho_cheb, omega)
-                chebyshev_step(st.pos, self.dx, self.x_old, n, omega)
+                chebyshev_step(w.pos, self.dx, self.x_old, n, omega)
             else:
-                base.add_scaled(st.pos, self.dx, n, 1.0)
+                base.add_scaled(w.pos, self.dx, n, 1.0)
             self.lam_sum[:n] += self.lam[:n]
-            self.project()
+            project_walls(w.pos, w.radius, n, normals, offsets)
         self.last_iterations = it
         self._timed('density_solve', t0)
         t0 = _time.perf_counter()
-        base.velocity_from_positions(st.pos, self.xprev, st.vel, n, dt)
+        base.velocity_from_positions(w.pos, w.xprev, w.vel, n, dt)
         # the density of the last iteration (before its correction): an upper bound of the
         # error left, without one more pass over the rows
-        self.last_error = base.compression_error(self.rho, n, self.rho0)
+        self.last_error = base.compression_error(w.rho, n, self.rho0)
         # physical viscosity (Morris) and the optional XSPH smoothing, one pass; no wall term:
         # the walls are free-slip
         nu_dt = cfg.viscosity * dt
         c = base.xsph_coefficient(cfg.pbf_xsph, dt)
         if nu_dt > 0.0 or c > 0.0:
-            base.viscous_velocities(st.pos, st.vel, n, st.mass, self.rho, start, nbr, self.h,
+            base.viscous_velocities(w.pos, w.vel, n, w.mass, w.rho, start, nbr, self.h,
                                     nu_dt, c, self.inv_k, self.vtmp)
-            st.vel[:n] = self.vtmp[:n]
-        self.pressure_pa[:n] = -self.lam_sum[:n] * (self.rho0 * self.inv_k
-                                                    / (self.mass * dt * dt))
-        self.finish()
+            w.vel[:n] = self.vtmp[:n]
+        w.pressure[:n] = -self.lam_sum[:n] * (self.rho0 * self.inv_k / (self.mass * dt * dt))
+        # final containment (exact for any convex tank), as FluidModel.finish on the copies
+        clamp_inside(w.pos, w.vel, w.radius, n, normals, offsets, tk.position, tk.velocity,
+                     tk.omega, 8, NO_CLEAR, math.inf)
+        rows.scatter(order, n, w, st.pos, st.vel, self.rho, self.pressure_pa)
         self._timed('viscosity', t0)
 
     def density(self, start: np.ndarray, nbr: np.ndarray, out: np.ndarray) -> None:
