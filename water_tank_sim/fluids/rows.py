@@ -70,6 +70,23 @@ def _stable_order(key, ncell, order):
         count[k] += 1
 
 
+@nb.njit(cache=True)
+def _bounds(p, n, lo, hi):
+    """lo, hi (3,) out: the first n points' bounding box [m]; False if one is not finite.
+    (numpy's min(axis=0) of an (n, 3) array walks it with a stride of 3: ~30x slower.)"""
+    for a in range(3):
+        lo[a] = np.inf
+        hi[a] = -np.inf
+    for i in range(n):
+        for a in range(3):
+            v = p[i, a]
+            if not np.isfinite(v):
+                return False
+            lo[a] = min(lo[a], v)
+            hi[a] = max(hi[a], v)
+    return True
+
+
 class Grid(NamedTuple):
     """The neighbour grid of a set of points: lower corner lo (3,) [m], cell edge cs [m] and
     the cell counts dims (nx, ny, nz)."""
@@ -82,11 +99,12 @@ class Grid(NamedTuple):
 def grid_of(pos: np.ndarray, n: int, reach: float) -> Grid | None:
     """The grid cellgrid.grid_rows would use for the first n points and search radius
     ``reach`` [m]; None where it does not apply (non-finite points, a sparse cloud)."""
-    p = pos[:n]
-    if n < 2 or not (reach > 0.0 and np.isfinite(p).all()):
+    if n < 2 or not reach > 0.0:
         return None
-    lo = p.min(axis=0)
-    plan = cellgrid.grid_dims(lo, p.max(axis=0), reach, n)
+    lo, hi = np.empty(3), np.empty(3)
+    if not _bounds(pos, n, lo, hi):
+        return None
+    plan = cellgrid.grid_dims(lo, hi, reach, n)
     if plan is None:
         return None
     return Grid(lo, float(plan[0]), plan[1])
