@@ -4,7 +4,10 @@
 # substep dt:
 #   0. new water (spawned since the last substep) is first relaxed to rest (Time step, below)
 #   1. v += g dt; x* = x + v dt; project x* into the walls               (Alg. 1, lines 1-4)
-#   2. neighbour rows of x* (octree), reused by every iteration          (line 5-7)
+#   2. x* (with v, x, masses) gathered into the neighbour grid's cell order (rows.py) and its
+#      rows built there, reused by every iteration; steps 3-6 work on those copies, which
+#      are scattered back to the state's rows at the end (published ids keep their order)
+#                                                                         (line 5-7)
 #   3. iterate (cfg.pbf_iterations, or until the mean density error is below cfg.pbf_tolerance):
 #        rho_i = (sum_j m_j W_ij + wall) / K                              Eq. (2)
 #        C_i = max(rho_i / rho0 - 1, 0)                                  Eq. (1), unilateral
