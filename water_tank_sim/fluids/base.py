@@ -18,7 +18,7 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numba as nb
 import numpy as np
@@ -49,6 +49,35 @@ NEIGHBOUR_SKIN = 0.0
 ROW_DTYPE = np.int32
 NO_KEEP = np.zeros(1, ROW_DTYPE)  # a pass's recording outputs when it does not record
 NO_STOP = np.zeros(1, np.int64)
+
+
+class Rows(NamedTuple):
+    """CSR neighbour rows: row i is nbr[start[i]:start[i + 1]] (start (n + 1,), nbr (pairs,))."""
+
+    start: np.ndarray
+    nbr: np.ndarray
+
+
+class WallTerms(NamedTuple):
+    """The walls as the pair passes see them: world planes normals (M, 3), offsets (M,) [m];
+    poly6's half-space F coefficients c_f and whole-support value total_f; spiky's plane
+    integral A coefficients c_a [1/m]; the continuum's shift [m] (wall_shift)."""
+
+    normals: np.ndarray
+    offsets: np.ndarray
+    c_f: np.ndarray
+    total_f: float
+    c_a: np.ndarray
+    shift: float
+
+
+class Viscosity(NamedTuple):
+    """One viscous pass's constants: nu_dt [m^2] (kinematic viscosity times the substep);
+    c_xsph (the XSPH fraction of this substep); inv_k (the model's density normalisation)."""
+
+    nu_dt: float
+    c_xsph: float
+    inv_k: float
 
 
 # Neighbour rows (neighbor_rows): the same rows as octree.neighbor_csr(pos, 0.0, n, extra=reach),
@@ -101,8 +130,7 @@ def neighbor_rows(pos, n, reach):
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def sph_density(x, n, mass, start, nbr, normals, offsets, h, rho0, c_f, total_f, shift, union,
-                rho):
+def sph_density(x, n, mass, rows, wall, h, rho0, union, rho):
     """SPH density with the wall continuum: rho_i = sum_j m_j W_ij + rho0 sum_k F(s_ik).
 
     Macklin & Müller 2013, Eq. (2), poly6 kernel, self term included; the wall term is the
@@ -111,12 +139,18 @@ def sph_density(x, n, mass, start, nbr, normals, offsets, h, rho0, c_f, total_f,
     does not count the region behind two walls twice where they meet (clavet.py).
 
     Args:
-        x (cap, 3) [m, world]; n; mass (cap,) [kg]; start, nbr: CSR neighbour rows.
-        normals (M, 3), offsets (M,): world inward wall planes; h [m]; rho0 [kg/m^3].
-        c_f, total_f: poly6 half-space coefficients; shift [m]: wall continuum offset.
-        union: bool, the union of the half-spaces (else their sum).
+        x (cap, 3) [m, world]; n; mass (cap,) [kg]; rows: Rows, the CSR neighbour rows.
+        wall: WallTerms (world inward planes, poly6 half-space c_f / total_f, shift [m]);
+        h [m]; rho0 [kg/m^3]. union: bool, the union of the half-spaces (else their sum).
         rho (cap,) out [kg/m^3].
     """
+    start = rows.start
+    nbr = rows.nbr
+    normals = wall.normals
+    offsets = wall.offsets
+    c_f = wall.c_f
+    total_f = wall.total_f
+    shift = wall.shift
     h2 = h * h
     c6 = POLY6_NORM / h ** 9
     w0 = poly6(0.0, h2, c6)
@@ -147,13 +181,20 @@ def sph_density(x, n, mass, start, nbr, normals, offsets, h, rho0, c_f, total_f,
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def color_gradient(x, n, mass, rho, start, nbr, normals, offsets, h, c_a, shift, out):
+def color_gradient(x, n, mass, rho, rows, wall, h, out):
     """h |grad c_i|: the colour-field gradient (Müller et al. 2003), walls completing it.
 
     c is 1 inside the fluid; sum_j (m_j / rho_j) grad W_ij (spiky) vanishes for a full
     neighbourhood and reaches ~1.5 / h at a free surface. The walls add their half-space part,
     so particles at a wall are not taken for surface particles. Dimensionless output.
+    rows: Rows (CSR); wall: WallTerms (its spiky plane integral c_a and shift).
     """
+    start = rows.start
+    nbr = rows.nbr
+    normals = wall.normals
+    offsets = wall.offsets
+    c_a = wall.c_a
+    shift = wall.shift
     cg = SPIKY_GRAD_NORM / h ** 6
     m = normals.shape[0]
     for i in nb.prange(n):
@@ -252,17 +293,22 @@ MORRIS_ETA = 0.1  # eta / h
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def viscous_velocities(x, v, n, mass, rho, start, nbr, h, nu_dt, c_xsph, inv_k, v_out):
+def viscous_velocities(x, v, n, mass, rho, rows, h, visc, v_out):
     """v_out = v + dt nu lap v (Morris) + c_xsph * XSPH sum, one gather over the rows.
 
     Args:
         x (cap, 3) [m, world]; v (cap, 3) [m/s, world]; mass (cap,) [kg]; rho (cap,) [kg/m^3]
             (the density the sums divide by, normalised as the model reports it).
-        start, nbr: CSR rows holding every pair within h.
-        h [m]; nu_dt [m^2]: kinematic viscosity times dt; c_xsph: XSPH fraction this substep.
-        inv_k: the model's density normalisation (1 / kernel sum; 1 for none).
+        rows: Rows, CSR rows holding every pair within h. h [m].
+        visc: Viscosity (nu_dt [m^2]: kinematic viscosity times dt; c_xsph: XSPH fraction
+            this substep; inv_k: the model's density normalisation, 1 / kernel sum or 1).
         v_out (cap, 3) out [m/s]. Jacobi (reads v only), so pairs conserve momentum.
     """
+    start = rows.start
+    nbr = rows.nbr
+    nu_dt = visc.nu_dt
+    c_xsph = visc.c_xsph
+    inv_k = visc.inv_k
     h2 = h * h
     c6 = POLY6_NORM / h ** 9 * inv_k
     cg = SPIKY_GRAD_NORM / h ** 6 * inv_k
@@ -543,6 +589,13 @@ class FluidModel:
         st, tk = self.ctx.state, self.ctx.tank
         walls.project_walls(st.pos, st.radius, st.n, tk.world_normals, tk.world_offsets)
 
+    def wall_terms(self) -> WallTerms:
+        """The tank's current world planes with this model's wall continuum."""
+        tk = self.ctx.tank
+        pw, sw = self.poly6_wall, self.spiky_wall
+        return WallTerms(tk.world_normals, tk.world_offsets, pw.F, float(pw.total), sw.A,
+                         float(self.shift))
+
     def finish(self) -> None:
         """Final containment of the substep (exact for any convex tank)."""
         st, tk = self.ctx.state, self.ctx.tank
@@ -550,10 +603,9 @@ class FluidModel:
 
     def density(self, start: np.ndarray, nbr: np.ndarray, out: np.ndarray) -> None:
         """Poly6 SPH density (with walls) of the current positions into out [kg/m^3]."""
-        st, tk = self.ctx.state, self.ctx.tank
-        pw = self.poly6_wall
-        sph_density(st.pos, st.n, st.mass, start, nbr, tk.world_normals, tk.world_offsets,
-                    self.h, self.rho0, pw.F, pw.total, self.shift, self.wall_union, out)
+        st = self.ctx.state
+        sph_density(st.pos, st.n, st.mass, Rows(start, nbr), self.wall_terms(), self.h,
+                    self.rho0, self.wall_union, out)
 
     # ------------------------------------------------------------------ measures
     def measure_density(self) -> tuple[np.ndarray, np.ndarray]:
@@ -564,14 +616,14 @@ class FluidModel:
             of a surface seed (see measures: one-sided or sparse neighbourhoods).
         """
         self.adopt()
-        st, tk = self.ctx.state, self.ctx.tank
+        st = self.ctx.state
         n = st.n
         start, nbr = octree.neighbor_csr(st.pos, 0.0, n, extra=self.h)
         rho = np.empty(n)
         self.density(start, nbr, rho)
         grad = np.empty(n)
-        color_gradient(st.pos, n, st.mass, rho, start, nbr, tk.world_normals, tk.world_offsets,
-                        self.h, self.spiky_wall.A, self.shift, grad)
+        color_gradient(st.pos, n, st.mass, rho, Rows(start, nbr), self.wall_terms(), self.h,
+                       grad)
         band = np.empty(n, dtype=np.bool_)
         seeds = (grad > measures.SURFACE_GRAD) | (rho < measures.SPARSE_DENSITY * self.rho0)
         dilate(seeds, start, nbr, n, band)

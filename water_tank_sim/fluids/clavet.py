@@ -549,8 +549,9 @@ class Clavet(FluidModel):
         if nu_dt > NU_RESOLVED * self.h * self.h:  # physical viscosity, on level-1 rows
             with self.ctx.timer('viscosity'):
                 vstart, vnbr = self._nbr
-                base.viscous_velocities(st.pos, st.vel, n, st.mass, self.rho_rest, vstart, vnbr,
-                                        self.h, nu_dt, 0.0, 1.0, self.vtmp)
+                base.viscous_velocities(st.pos, st.vel, n, st.mass, self.rho_rest,
+                                        base.Rows(vstart, vnbr), self.h,
+                                        base.Viscosity(nu_dt, 0.0, 1.0), self.vtmp)
                 st.vel[:n] = self.vtmp[:n]
         with self.ctx.timer('walls'):
             p_hat = k * np.maximum(self.rho_hat[:n] - self.rho0_hat, 0.0)

@@ -78,7 +78,7 @@ import numpy as np
 from .. import octree
 from ..walls import clamp_inside, project_walls
 from . import base, rows
-from .base import FluidModel
+from .base import FluidModel, Rows, Viscosity, WallTerms
 from .kernels import (POLY6_NORM, SPIKY_GRAD_NORM, halfspace_even, halfspace_f,
                       lattice_offsets, poly6, poly6_np)
 
@@ -93,19 +93,6 @@ REST_MAX_ITER = 200  # ... or for this many passes
 RELAX_SKIN = 0.25   # relax(): neighbour rows reach (1 + skin) h, rebuilt after skin h / 2
 R_FLOOR = 1e-9      # pair loops floor r at R_FLOOR h (a zero vector at r = 0, no division by 0)
 SCORR_DQ = 0.2      # Delta q / h of the artificial pressure (Macklin: 0.1 .. 0.3); n = 4
-
-
-class WallTerms(NamedTuple):
-    """The walls as the pair passes see them: world planes normals (M, 3), offsets (M,) [m];
-    poly6's half-space F coefficients c_f and whole-support value total_f; spiky's plane
-    integral A coefficients c_a [1/m]; the continuum's shift [m] (base.wall_shift)."""
-
-    normals: np.ndarray
-    offsets: np.ndarray
-    c_f: np.ndarray
-    total_f: float
-    c_a: np.ndarray
-    shift: float
 
 
 class SolveParams(NamedTuple):
@@ -393,10 +380,7 @@ class PBF(FluidModel):
 
     def walls(self) -> WallTerms:
         """The tank's current world planes with this model's wall continuum."""
-        tk = self.ctx.tank
-        pw, sw = self.poly6_wall, self.spiky_wall
-        return WallTerms(tk.world_normals, tk.world_offsets, pw.F, float(pw.total), sw.A,
-                         float(self.shift))
+        return self.wall_terms()
 
     def params(self, scorr: float = 0.0) -> SolveParams:
         """The solve's constants, with the artificial pressure ``scorr`` [kg m^2]."""
@@ -493,8 +477,8 @@ class PBF(FluidModel):
             nu_dt = cfg.viscosity * dt
             c = base.xsph_coefficient(cfg.pbf_xsph, dt)
             if nu_dt > 0.0 or c > 0.0:
-                base.viscous_velocities(w.pos, w.vel, n, w.mass, w.rho, start, nbr, self.h,
-                                        nu_dt, c, self.inv_k, self.vtmp)
+                base.viscous_velocities(w.pos, w.vel, n, w.mass, w.rho, Rows(start, nbr), self.h,
+                                        Viscosity(nu_dt, c, self.inv_k), self.vtmp)
                 w.vel[:n] = self.vtmp[:n]
             w.pressure[:n] = -self.lam_sum[:n] * (self.rho0 * self.inv_k / (self.mass * dt * dt))
             # final containment (exact for any convex tank), as FluidModel.finish on the copies
