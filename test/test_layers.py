@@ -173,3 +173,24 @@ def test_benchmarks_are_not_in_the_package():
                          cwd=ROOT, timeout=120)
     assert out.returncode == 2
     assert 'source checkout' in out.stderr and 'benchmarks/' in out.stderr
+
+
+MAX_PARAMETERS = 10
+
+
+def test_no_function_takes_more_than_ten_parameters():
+    """Small interfaces: arrays that travel together go in a named tuple (self/cls not
+    counted, *args and **kwargs count one each)."""
+    wide = []
+    for module, path in _modules().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            a = node.args
+            names = [x.arg for x in a.posonlyargs + a.args + a.kwonlyargs]
+            count = len(names) + (a.vararg is not None) + (a.kwarg is not None)
+            if names and names[0] in ('self', 'cls'):
+                count -= 1
+            if count > MAX_PARAMETERS:
+                wide.append(f'{module}.{node.name}: {count}')
+    assert not wide, wide
