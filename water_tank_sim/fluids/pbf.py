@@ -78,7 +78,7 @@ import numpy as np
 from .. import octree
 from ..walls import clamp_inside, project_walls
 from . import base, rows
-from .base import FluidModel, Rows, Viscosity, WallTerms
+from .base import FluidModel, Rows, Viscosity
 from .kernels import (POLY6_NORM, SPIKY_GRAD_NORM, halfspace_even, halfspace_f,
                       lattice_offsets, poly6, poly6_np)
 
@@ -378,10 +378,6 @@ class PBF(FluidModel):
         moving, the faster the smaller the substep."""
         return self.relax(first)
 
-    def walls(self) -> WallTerms:
-        """The tank's current world planes with this model's wall continuum."""
-        return self.wall_terms()
-
     def params(self, scorr: float = 0.0) -> SolveParams:
         """The solve's constants, with the artificial pressure ``scorr`` [kg m^2]."""
         return SolveParams(float(self.h), float(self.rho0), float(self.inv_k), float(self.eps),
@@ -396,7 +392,7 @@ class PBF(FluidModel):
         n = st.n
         if n <= first:
             return 0
-        walls, par = self.walls(), self.params(0.0)
+        walls, par = self.wall_terms(), self.params(0.0)
         start, nbr = octree.neighbor_csr(st.pos, 0.0, n, extra=self.h * (1.0 + RELAX_SKIN))
         ref = st.pos[:n].copy()
         passes = 0
@@ -442,7 +438,7 @@ class PBF(FluidModel):
         w = self.work
         with self.ctx.timer('density_solve'):
             normals, offsets = tk.world_normals, tk.world_offsets
-            walls = self.walls()
+            walls = self.wall_terms()
             scorr = scorr_multiplier(cfg.pbf_scorr, dt, cfg.pbf_iterations) * self.lambda_ref
             par = self.params(scorr)
             self.lam_sum[:n] = 0.0
