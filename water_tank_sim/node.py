@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point, PoseStamped, Quaternion, Twist
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException
@@ -33,10 +33,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 import msg_adapters as ma
 
-from . import live, outputs, realtime
+from . import live, realtime
 from .config import SPEC_BY_NAME, SPECS, Config, ParamSpec, coerce, make_config
 from .errors import ConfigError
 from .node_params import NODE_SPECS, parse_cloud_fields
+from .publish import Status, TickPublisher
 from .simulator import Simulator, block_refusal
 
 NODE_SPEC_BY_NAME = {s.name: s for s in NODE_SPECS}
@@ -98,6 +99,34 @@ def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
     return d
 
 
+class NodeSink:
+    """The node's publish.Sink: its DDS publishers, its recording and its Foxglove server."""
+
+    # /clock goes out whenever publish_clock asks for it; tank/markers are latched, so they are
+    # published whenever the tank moved, listeners or not.
+    ALWAYS = frozenset({'/clock', 'tank/markers'})
+
+    def __init__(self, node: WaterTankNode, publishers: dict[str, Any]) -> None:
+        self.node = node
+        self.publishers = publishers
+
+    def wants(self, key: str) -> bool:
+        """Does a subscriber, the recording or a Foxglove client want output `key`?"""
+        node = self.node
+        return key in self.ALWAYS or self.publishers[key].get_subscription_count() > 0 or (
+            node.recorder is not None and node.recorder.wants(key)) or (
+            node.foxglove is not None and node.foxglove.wants(key))
+
+    def send(self, key: str, msg: Any) -> None:
+        """Publish `msg` (one serialisation for DDS, Foxglove and the bag) and record it."""
+        node = self.node
+        if node.foxglove is not None:
+            msg = node.foxglove.take(key, msg)  # CDR bytes if sent: one serialisation for all
+        self.publishers[key].publish(msg)
+        if node.recorder is not None:
+            node.recorder.record_output(key, msg, node.sim)
+
+
 class WaterTankNode(Node):
     """The water tank simulator on the ROS graph (see DESIGN.md for the interface)."""
 
@@ -113,7 +142,6 @@ class WaterTankNode(Node):
         self.paused = False
         self._step_requests = 0
         self._pending_params: dict[str, Any] = {}
-        self._last_tank_pose: tuple[tuple[float, ...], tuple[float, ...]] | None = None
         self._tick_wall: collections.deque[tuple[float, float]] = collections.deque(maxlen=512)
         self._step_ms = 0.0
         self._last_status = time.monotonic()
@@ -126,6 +154,11 @@ class WaterTankNode(Node):
         self.pub_pose = self.create_publisher(PoseStamped, 'tank/pose', qos_default())
         self.pub_diag = self.create_publisher(DiagnosticArray, 'diagnostics', qos_default())
         self.pub_clock = self.create_publisher(Clock, '/clock', qos_clock())
+        self.publisher = TickPublisher(self.types, self.get_fully_qualified_name())
+        self.sink = NodeSink(self, {
+            'particles': self.pub_cloud, 'tank/markers': self.pub_tank,
+            'particles/markers': self.pub_spheres, 'tank/pose': self.pub_pose,
+            'diagnostics': self.pub_diag, '/clock': self.pub_clock})
 
         self.create_subscription(Quaternion, 'tank/orientation', self._on_orientation,
                                  qos_input())
@@ -420,7 +453,8 @@ class WaterTankNode(Node):
     def _enqueue(self, topic: str, msg: Any, action: Callable[[], None]) -> None:
         """Queue an input for the next tick: recorded as it takes effect, then applied."""
         def apply() -> None:
-            self._record_input(topic, msg)
+            if self.recorder is not None:
+                self.recorder.record_input(topic, msg, self.sim)
             action()
         self._queue.append(apply)
 
@@ -428,10 +462,6 @@ class WaterTankNode(Node):
         """Back to t = 0 of the current scene."""
         self.sim.reset()
         self._tick_wall.clear()  # the real-time factor restarts with the sim clock
-
-    def _record_input(self, topic: str, msg: Any) -> None:
-        if self.recorder is not None:
-            self.recorder.record_input(topic, msg, self.sim)
 
     # ------------------------------------------------------------------ the tick
     def _tick(self) -> None:
@@ -469,44 +499,11 @@ class WaterTankNode(Node):
         return self.get_clock().now().to_msg()
 
     def _header(self) -> Any:
-        h = self.types.Header(frame_id=self.node_opts['frame_id'])
-        h.stamp = self.stamp()
-        return h
-
-    def _wants(self, pub: Any, topic: str) -> bool:
-        return pub.get_subscription_count() > 0 or (
-            self.recorder is not None and self.recorder.wants(topic)) or (
-            self.foxglove is not None and self.foxglove.wants(topic))
-
-    def _emit(self, pub: Any, topic: str, msg: Any) -> None:
-        if self.foxglove is not None:
-            msg = self.foxglove.take(topic, msg)  # CDR bytes if sent: one serialisation for all
-        pub.publish(msg)
-        if self.recorder is not None:
-            self.recorder.record_output(topic, msg, self.sim)
+        return self.publisher.header(self.node_opts['frame_id'], self.stamp())
 
     def _publish(self, stepped: bool) -> None:
-        header = self._header()
-        opts = self.node_opts
-        if opts['publish_clock'] and stepped:
-            self._emit(self.pub_clock, '/clock', Clock(clock=header.stamp))
-        if self._wants(self.pub_cloud, 'particles'):
-            self._emit(self.pub_cloud, 'particles', outputs.particle_cloud(
-                self.types, header, self.sim, self.cloud_fields, opts['color_mode'],
-                opts['color_max']))
-        if self._wants(self.pub_spheres, 'particles/markers'):
-            for m in outputs.particle_spheres(self.types, header, self.sim, opts['color_mode'],
-                                              opts['color_max']):
-                self._emit(self.pub_spheres, 'particles/markers', m)
-        pose_key = (tuple(self.sim.tank.position), tuple(self.sim.tank.orientation))
-        if pose_key != self._last_tank_pose:
-            # Latched: publish whenever the tank moved, listeners or not.
-            self._last_tank_pose = pose_key
-            self._emit(self.pub_tank, 'tank/markers', outputs.tank_markers(
-                self.types, header, self.sim))
-        if self._wants(self.pub_pose, 'tank/pose'):
-            self._emit(self.pub_pose, 'tank/pose', outputs.tank_pose(self.types, header,
-                                                                     self.sim))
+        self.publisher.tick(self.sim, self.sink, self.node_opts, self.cloud_fields,
+                            self._header(), stepped)
 
     def real_time_factor(self) -> float:
         """Sim seconds per wall second over the last ~second of ticks."""
@@ -526,7 +523,7 @@ class WaterTankNode(Node):
                                f'step={self._step_ms:.2f} ms substeps={sim.last_substeps} '
                                f'rtf={rtf:.2f}{" (paused)" if self.paused else ""}'
                                + (f'; {hint}' if hint else ''))
-        if not self._wants(self.pub_diag, 'diagnostics'):
+        if not self.sink.wants('diagnostics'):
             return
         extra = {'step_ms': self._step_ms, 'real_time_factor': rtf, 'paused': self.paused,
                  'realtime_advice': hint or '',
@@ -540,24 +537,18 @@ class WaterTankNode(Node):
         elif record_error:
             extra.update({'record_recording': False, 'record_path': self.node_opts['record'],
                           'record_error': record_error})
-        values = outputs.diagnostic_values(sim, extra)
-        contained = dict(values).get('contained') == 'true'
-        level = DiagnosticStatus.OK
-        message = 'running' if not self.paused else 'paused'
-        if not contained:
-            level, message = DiagnosticStatus.ERROR, 'particles outside the tank'
-        elif record_error:
-            level, message = DiagnosticStatus.WARN, f'not recording: {record_error}'
-        elif rtf < 0.9 and not self.paused:
-            level, message = DiagnosticStatus.WARN, f'slower than real time (rtf {rtf:.2f})'
-            if hint:
-                message += f': {hint}'
-        status = DiagnosticStatus(level=level, name='water_tank_sim: simulation',
-                                  message=message, hardware_id=self.get_fully_qualified_name())
-        status.values = [KeyValue(key=k, value=v) for k, v in values]
-        arr = DiagnosticArray(header=self._header())
-        arr.status = [status]
-        self._emit(self.pub_diag, 'diagnostics', arr)
+
+        def judge(values: dict[str, str]) -> Status:
+            if values.get('contained') != 'true':
+                return Status('error', 'particles outside the tank')
+            if record_error:
+                return Status('warn', f'not recording: {record_error}')
+            if rtf < 0.9 and not self.paused:
+                return Status('warn', f'slower than real time (rtf {rtf:.2f})'
+                              + (f': {hint}' if hint else ''))
+            return Status('ok', 'running' if not self.paused else 'paused')
+
+        self.publisher.diagnostics(sim, self.sink, self._header, extra, judge)
 
     # ------------------------------------------------------------------ recording
     def _start_recorder(self) -> None:
@@ -609,7 +600,7 @@ def main(args: list[str] | None = None) -> None:
         rclpy.try_shutdown()
 
 
-__all__ = ['WaterTankNode', 'main']
+__all__ = ['NodeSink', 'WaterTankNode', 'main']
 
 
 if __name__ == '__main__':

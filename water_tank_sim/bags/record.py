@@ -20,9 +20,9 @@ from typing import Any
 
 import msg_adapters as ma
 
-from .. import outputs
 from ..config import Config
 from ..node_params import NODE_SPECS, parse_cloud_fields
+from ..publish import Status, TickPublisher
 from .layout import (CONFIG, CUSTOM_DATA_KEY, EVENTS, FORMAT, INPUT_KINDS, NODE_NAME, TOPICS,
                      qualify)
 from .writer import BackgroundWriter, SplitWriter, WriterTopic
@@ -31,6 +31,8 @@ from .writer import BackgroundWriter, SplitWriter, WriterTopic
 # left out: it repeats the cloud and is the costliest message to build (it is still recorded
 # while someone subscribes, since the node then publishes it).
 WANTED_OUTPUTS = frozenset({'particles', 'tank/pose', 'diagnostics', 'tank/markers', '/clock'})
+# A headless run has no wall clock to fall behind, nor inputs to refuse: its status is fixed.
+HEADLESS_STATUS = Status('ok', 'running (headless)')
 
 
 class RunClock:
@@ -191,6 +193,17 @@ class Recording:
         self.event(INPUT_KINDS[key], topic=self.topics[key], index=index)
         self.bg.put(self.topics[key], self.clock.now_ns(), msg, _size_hint(msg), critical=True)
 
+    def record_input(self, key: str, msg: Any) -> None:
+        """An input or a request took effect now (before the next step): an input message
+        (layout.INPUT_KINDS) goes to its own topic with an event; `pause` (msg: the new
+        state) and the other requests (reset, step, spawn_block) are events only."""
+        if key in INPUT_KINDS:
+            self.input(key, msg)
+        elif key == 'pause':
+            self.event('pause', paused=bool(msg))
+        else:
+            self.event(key)
+
     def options(self, node_options: dict[str, Any]) -> None:
         """Log node options (cloud fields, colours, frame) when they changed."""
         if node_options != self.node_options:
@@ -276,15 +289,8 @@ class NodeRecorder:
 
     def record_input(self, topic: str, msg: Any, sim: Any) -> None:
         """An input or service request took effect (called from the node's queue)."""
-        rec = self._rec
-        if not rec.active:
-            return
-        if topic in INPUT_KINDS:
-            rec.input(topic, msg)
-        elif topic == 'pause':
-            rec.event('pause', paused=bool(msg))
-        else:
-            rec.event(topic)
+        if self._rec.active:
+            self._rec.record_input(topic, msg)
 
     def record_config(self, cfg: Config, live: bool, sim: Any) -> None:
         """New parameters took effect (live: sim.set_live, else sim.reset)."""
@@ -379,7 +385,7 @@ class HeadlessRecorder:
         self._rec = Recording(path, cfg=sim.cfg, node_options=opts, source='headless',
                               fmt=BagFormat(storage, version, split_size, split_duration),
                               queue=WriteQueue(threaded=threaded, block=True))
-        self._last_pose: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+        self.publisher = TickPublisher(self.types, 'water-tank run')
         self._next_status = float(opts['status_period'])
         self._error_told = False
 
@@ -396,16 +402,19 @@ class HeadlessRecorder:
 
     def record_input(self, key: str, msg: Any) -> None:
         """An input took effect (resim --out replays recorded inputs through this)."""
-        if key in INPUT_KINDS:
-            self._rec.input(key, msg)
-        elif key == 'pause':
-            self._rec.event('pause', paused=bool(msg))
-        else:
-            self._rec.event(key)
+        self._rec.record_input(key, msg)
 
     def record_config(self, cfg: Config, live: bool) -> None:
         """A new configuration took effect."""
         self._rec.config(cfg, live)
+
+    def wants(self, key: str) -> bool:
+        """publish.Sink: the outputs a recording holds (WANTED_OUTPUTS)."""
+        return key in WANTED_OUTPUTS
+
+    def send(self, key: str, msg: Any) -> None:
+        """publish.Sink: write one output at the current bag time."""
+        self._rec.output(key, msg)
 
     def after_tick(self, stepped: bool = True) -> None:
         """Record the outputs of the tick just done (as the node publishes them)."""
@@ -415,32 +424,16 @@ class HeadlessRecorder:
         if not rec.active:
             self._check()
             return
-        sim, types, opts = self.sim, self.types, self.opts
-        header = types.Header(frame_id=opts['frame_id'], stamp=ma.time_from_sec(types, sim.time))
-        if stepped and opts['publish_clock']:
-            rec.output('/clock', types.typestore.types['rosgraph_msgs/msg/Clock'](
-                clock=header.stamp))
-        rec.output('particles', outputs.particle_cloud(types, header, sim, self.fields,
-                                                       opts['color_mode'], opts['color_max']))
-        pose_key = (tuple(sim.tank.position), tuple(sim.tank.orientation))
-        if pose_key != self._last_pose:
-            self._last_pose = pose_key
-            rec.output('tank/markers', outputs.tank_markers(types, header, sim))
-        rec.output('tank/pose', outputs.tank_pose(types, header, sim))
+        sim, opts = self.sim, self.opts
+        header = self.publisher.header(opts['frame_id'], ma.time_from_sec(self.types, sim.time))
+        self.publisher.tick(sim, self, opts, self.fields, header, stepped)
         period = float(opts['status_period'])
         if period > 0 and sim.time >= self._next_status:
             self._next_status = sim.time + period
-            rec.output('diagnostics', self._diagnostics(header))
+            self.publisher.diagnostics(sim, self, lambda: header,
+                                       {'step_ms': 0.0, 'paused': False},
+                                       lambda values: HEADLESS_STATUS)
         self._check()
-
-    def _diagnostics(self, header: Any) -> Any:
-        t = self.types.typestore.types
-        values = outputs.diagnostic_values(self.sim, {'step_ms': 0.0, 'paused': False})
-        status = t['diagnostic_msgs/msg/DiagnosticStatus'](
-            level=0, name='water_tank_sim: simulation', message='running (headless)',
-            hardware_id='water-tank run',
-            values=[t['diagnostic_msgs/msg/KeyValue'](key=k, value=v) for k, v in values])
-        return t['diagnostic_msgs/msg/DiagnosticArray'](header=header, status=[status])
 
     def _check(self) -> None:
         err = self._rec.bg.error

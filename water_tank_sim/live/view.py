@@ -14,11 +14,11 @@ from typing import Any
 
 import msg_adapters as ma
 
-from .. import outputs
 from ..bags.layout import OUTPUTS, TOPIC_BY_KEY, qualify
 from ..config import SPEC_BY_NAME, SPECS, Config, coerce
 from ..errors import ConfigError
 from ..node_params import NODE_SPECS
+from ..publish import Status, TickPublisher
 from ..simulator import Simulator
 from .inputs import INPUT_TOPICS, SERVICES, DecodeError, decode
 from .schemas import srv_msgtype, srv_typestore
@@ -49,7 +49,7 @@ class View:
         self.paused = False
         self._step_requests = 0
         self._queue: collections.deque[Callable[[], None]] = collections.deque()
-        self._last_pose: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+        self.publisher = TickPublisher(self.types, 'water-tank view')
         self._warned: dict[str, float] = {}
         outs = [LiveTopic(t.key, qualify(t.key), t.msgtype, latched=t.key == 'tank/markers')
                 for t in OUTPUTS if t.key != '/clock']
@@ -163,44 +163,35 @@ class View:
                 self._step_requests -= 1
             self.sim.step()
         if stepped or applied:
-            self.publish()
+            self.publish(stepped)
         return stepped
 
-    def publish(self) -> None:
+    def wants(self, key: str) -> bool:
+        """publish.Sink: does a client subscribe to output `key`? (The tank markers are
+        latched: taken whenever the tank moved, so a later client gets them.)"""
+        return key == 'tank/markers' or self.server.wants(key)
+
+    def send(self, key: str, msg: Any) -> None:
+        """publish.Sink: offer one message to the clients."""
+        self.server.take(key, msg)
+
+    def _header(self) -> Any:
+        return self.publisher.header(self.opts['frame_id'],
+                                     ma.time_from_sec(self.types, self.sim.time))
+
+    def publish(self, stepped: bool = True) -> None:
         """Build and send the outputs that a client subscribes to (tank markers when moved)."""
-        sim, types, opts, srv = self.sim, self.types, self.opts, self.server
-        header = types.Header(frame_id=opts['frame_id'], stamp=ma.time_from_sec(types, sim.time))
-        if srv.wants('particles'):
-            srv.take('particles', outputs.particle_cloud(
-                types, header, sim, self.fields, opts['color_mode'], opts['color_max']))
-        if srv.wants('particles/markers'):
-            for m in outputs.particle_spheres(types, header, sim, opts['color_mode'],
-                                              opts['color_max']):
-                srv.take('particles/markers', m)
-        pose_key = (tuple(sim.tank.position), tuple(sim.tank.orientation))
-        if pose_key != self._last_pose:
-            self._last_pose = pose_key
-            srv.take('tank/markers', outputs.tank_markers(types, header, sim))
-        if srv.wants('tank/pose'):
-            srv.take('tank/pose', outputs.tank_pose(types, header, sim))
+        self.publisher.tick(self.sim, self, self.opts, self.fields, self._header(), stepped)
 
     def diagnostics(self, step_ms: float, rtf: float) -> None:
         """Send the diagnostics (if a client subscribes)."""
-        if not self.server.wants('diagnostics'):
+        if not self.wants('diagnostics'):
             return
-        t = self.store.types
         extra = {'step_ms': step_ms, 'real_time_factor': rtf, 'paused': self.paused,
                  **{f'rejected_{k}': v for k, v in self.rejected.items()},
                  **{f'foxglove_{k}': v for k, v in self.server.stats().items()}}
-        values = outputs.diagnostic_values(self.sim, extra)
-        status = t['diagnostic_msgs/msg/DiagnosticStatus'](
-            level=0, name='water_tank_sim: simulation',
-            message='paused' if self.paused else 'running (view)', hardware_id='water-tank view',
-            values=[t['diagnostic_msgs/msg/KeyValue'](key=k, value=v) for k, v in values])
-        header = self.types.Header(frame_id=self.opts['frame_id'],
-                                   stamp=ma.time_from_sec(self.types, self.sim.time))
-        self.server.take('diagnostics', t['diagnostic_msgs/msg/DiagnosticArray'](
-            header=header, status=[status]))
+        status = Status('ok', 'paused' if self.paused else 'running (view)')
+        self.publisher.diagnostics(self.sim, self, self._header, extra, lambda values: status)
 
     def run(self, duration: float = 0.0) -> None:
         """Tick in real time for `duration` sim seconds (0: until Ctrl-C)."""
