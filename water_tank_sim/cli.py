@@ -8,6 +8,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from .bags.errors import BagError
 from .config import SPECS, make_config
@@ -194,15 +195,13 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of `water-tank`."""
-    p = argparse.ArgumentParser(prog='water-tank', description=__doc__)
-    sub = p.add_subparsers(dest='command', required=True)
-
+def _add_scenes(sub: Any) -> None:
     sp = sub.add_parser('scenes', help='list scenes and what each one uses')
     sp.add_argument('-v', '--verbose', action='store_true', help='also list every config key')
     sp.set_defaults(func=cmd_scenes)
 
+
+def _add_run(sub: Any) -> None:
     rp = sub.add_parser('run', help='run a scene headless, as fast as possible')
     rp.add_argument('--scene', default='cube_drop', help='scene name (see `water-tank scenes`)')
     rp.add_argument('--duration', type=float, default=1.0, help='simulated seconds')
@@ -218,6 +217,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help='start a new bag file after this much sim time (0: never)')
     rp.set_defaults(func=cmd_run)
 
+
+def _add_view(sub: Any) -> None:
     vp = sub.add_parser('view', help='run a scene live for Foxglove (WebSocket, no DDS)')
     vp.add_argument('--scene', default='cube_drop', help='scene name (see `water-tank scenes`)')
     vp.add_argument('--port', type=int, default=8765, help='WebSocket port (0: any free port)')
@@ -229,6 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help='override a configuration key (repeatable)')
     vp.set_defaults(func=cmd_view)
 
+
+def _add_bag(sub: Any) -> None:
     bp = sub.add_parser('bag', help='inspect or repair a bag')
     bsub = bp.add_subparsers(dest='bag_command', required=True)
     ip = bsub.add_parser('info', help='topics, counts, duration, scene, configuration')
@@ -246,6 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument('--ticks', type=int, default=10, help='ticks per mode')
     cp.set_defaults(func=cmd_bag_cost)
 
+
+def _add_replay(sub: Any) -> None:
     pp = sub.add_parser('replay', help='publish a bag on the ROS graph with its timing and QoS')
     pp.add_argument('bag', help='bag directory')
     pp.add_argument('--rate', type=float, default=1.0, help='playback speed factor')
@@ -258,12 +263,17 @@ def build_parser() -> argparse.ArgumentParser:
                     help='ROS arguments (e.g. remapping), passed to rclpy')
     pp.set_defaults(func=cmd_replay)
 
+
+def _add_resim(sub: Any) -> None:
     sp = sub.add_parser('resim', help='re-run a recorded simulation and check it matches')
     sp.add_argument('bag', help='bag directory')
     sp.add_argument('--out', metavar='BAG2', help='also record the re-simulation here')
     sp.add_argument('--tolerance', type=float, default=0.0, metavar='M',
                     help='allowed position difference [m] (default 0: bit-identical)')
     sp.set_defaults(func=cmd_resim)
+
+
+def _add_render(sub: Any) -> None:
     dp = sub.add_parser('render', help='draw a recorded run: PNG, GIF or MP4, diagnostics plots')
     dp.add_argument('bag', help='bag directory (recorded by the node or `run --bag`)')
     dp.add_argument('-o', '--out', metavar='OUT',
@@ -301,11 +311,22 @@ def build_parser() -> argparse.ArgumentParser:
                     help='progress bar on stderr (default: when stderr is a terminal)')
     dp.set_defaults(func=cmd_render)
 
+
+def _add_bench(sub: Any) -> None:
     np_ = sub.add_parser('bench', help='benchmarks: perf, accuracy (work-precision), stability')
     np_.add_argument('kind', choices=('perf', 'accuracy', 'stability', 'soak', 'foxglove_cost'))
     np_.add_argument('rest', nargs=argparse.REMAINDER,
                      help='options of that benchmark (--quick, --out DIR, ...; see --help)')
     np_.set_defaults(func=cmd_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of `water-tank`: one helper adds each subcommand."""
+    p = argparse.ArgumentParser(prog='water-tank', description=__doc__)
+    sub = p.add_subparsers(dest='command', required=True)
+    for add in (_add_scenes, _add_run, _add_view, _add_bag, _add_replay, _add_resim,
+                _add_render, _add_bench):
+        add(sub)
     return p
 
 
