@@ -295,6 +295,196 @@ def _emit_rows(gbuf, gofs, g0, g1, sidx, start, nbr):
                 nbr[o + t - a] = gbuf[t]
 
 
+@nb.njit(cache=True, inline='always')
+def _group_rows(gbuf, gofs, ptr, start, sidx, g0, g1):
+    """Fill pass: lay the group's rows out in gbuf (row s at gofs[s - g0], its length from
+    start) and point ptr[s] at its first slot; returns (gbuf, gofs), grown if too small."""
+    if g1 - g0 + 1 > gofs.shape[0]:
+        gofs = np.empty(2 * (g1 - g0) + 1, np.int64)
+    gofs[0] = 0
+    for s in range(g0, g1):
+        i = sidx[s]
+        ptr[s] = gofs[s - g0]       # local write position of row s
+        gofs[s - g0 + 1] = gofs[s - g0] + start[i + 1] - start[i]
+    if gofs[g1 - g0] > gbuf.shape[0]:
+        gbuf = np.empty(2 * gofs[g1 - g0], np.int64)
+    return gbuf, gofs
+
+
+@nb.njit(cache=True, inline='always')
+def _cell_box(gbox, rq, lx, ly):
+    """The group's quantised box gbox (qx0, qx1, qy0, qy1, qz0, qz1) grown by rq units, as a
+    range of cells: (lc, ax0, ax1, ay0, ay1, az0, az1), cells of level lc."""
+    qx0, qx1, qy0, qy1, qz0, qz1 = gbox
+    ux0 = max(qx0 - rq, 0)
+    ux1 = min(qx1 + rq, _QMAX)
+    uy0 = max(qy0 - rq, 0)
+    uy1 = min(qy1 + rq, _QMAX)
+    uz0 = max(qz0 - rq, 0)
+    uz1 = min(qz1 + rq, _QMAX)
+    # Cells are enumerated at the coarser of the two levels (<= 3 per axis), but a coarse
+    # group searching a finer level refines that while the box still spans <= _SPAN cells per
+    # axis: the prefix runs stay contiguous at any level in between, and scanning all small
+    # particles in 27 big cells would cost many times their true neighbours.
+    lc = min(lx, ly)
+    while lc < ly:
+        sh = _BITS - lc - 1
+        span = max((ux1 >> sh) - (ux0 >> sh),
+                   (uy1 >> sh) - (uy0 >> sh),
+                   (uz1 >> sh) - (uz0 >> sh)) + 1
+        if span > _SPAN:
+            break
+        lc += 1
+    shc = _BITS - lc
+    return (lc, ux0 >> shc, ux1 >> shc, uy0 >> shc, uy1 >> shc, uz0 >> shc, uz1 >> shc)
+
+
+@nb.njit(cache=True, inline='always')
+def _runs(tree, cbox, seg, cells, gmask, fill):
+    """Look up the occupied runs of the cells cbox (_cell_box) at level seg = (ly, seg0,
+    seg1) and write them to cells[m] = (t0, t1, box in units, block bit); returns m.
+
+    The cells are visited as Morton-aligned blocks (2 cells on x, then 2x2 on x-y, then
+    2x2x2) whenever the box allows: such a block is ONE contiguous key range, so one run
+    replaces up to 8 short runs (fewer look-ups, fewer pruning tests and fewer mispredicted
+    loop exits; 27 cells -> 14 runs). In the fill pass (fill) blocks whose bit is not in
+    gmask (no hit in the count pass) are not even looked up."""
+    lc, ax0, ax1, ay0, ay1, az0, az1 = cbox
+    ly, seg0, seg1 = seg
+    dtab = tree.dtab
+    skey = tree.skey
+    base = tree.doff[ly]
+    shc = _BITS - lc
+    k = 3 * (ly - lc)       # prefix shift from level-lc cells to level-ly keys
+    m = 0
+    nblock = 0
+    cz = az0
+    while cz <= az1:
+        zl = 2 if (cz & 1) == 0 and cz < az1 else 1
+        cy = ay0
+        while cy <= ay1:
+            yl = 2 if (cy & 1) == 0 and cy < ay1 else 1
+            cx = ax0
+            while cx <= ax1:
+                xl = 2 if (cx & 1) == 0 and cx < ax1 else 1
+                mx = xl
+                my = yl if mx == 2 else 1
+                mz = zl if my == 2 else 1
+                nb_ = mx * my * mz
+                for oz in range(0, zl, mz):
+                    bz = cz + oz
+                    kz = _spread(bz) << 2
+                    for oy in range(0, yl, my):
+                        by = cy + oy
+                        kyz = kz | (_spread(by) << 1)
+                        for ox in range(0, xl, mx):
+                            bx = cx + ox
+                            c = kyz | _spread(bx)
+                            bit = np.int64(1) << min(nblock, 30)  # >= 30 share
+                            nblock += 1
+                            if fill and (gmask & bit) == 0:
+                                continue
+                            if base >= 0:
+                                t0 = dtab[base + (c << k)]
+                                t1 = dtab[base + ((c + nb_) << k)]
+                            else:
+                                t0 = _lower_bound(skey, seg0, seg1, c << k)
+                                t1 = _lower_bound(skey, t0, seg1, (c + nb_) << k)
+                            if t0 < t1:
+                                cells[m, 0] = t0
+                                cells[m, 1] = t1
+                                cells[m, 2] = bx << shc
+                                cells[m, 3] = ((bx + mx) << shc) - 1
+                                cells[m, 4] = by << shc
+                                cells[m, 5] = ((by + my) << shc) - 1
+                                cells[m, 6] = bz << shc
+                                cells[m, 7] = ((bz + mz) << shc) - 1
+                                cells[m, 8] = bit
+                                m += 1
+                cx += xl
+            cy += yl
+        cz += zl
+    return m
+
+
+@nb.njit(cache=True, inline='always')
+def _count_row(tree, cells, m, s, ry, upper, p, mask):
+    """Count pass: add the hits of sorted slot s in the m runs of cells to p, and the bits of
+    the runs that held any to mask; returns (p, mask)."""
+    spr = tree.spr
+    sq = tree.sq
+    sidx = tree.sidx
+    extra = tree.extra
+    i = sidx[s]
+    sx = sq[s, 0]
+    sy = sq[s, 1]
+    sz = sq[s, 2]
+    xs = spr[s, 0]
+    ys = spr[s, 1]
+    zs = spr[s, 2]
+    rsr = spr[s, 3]
+    rs = _reach_units(rsr + ry, tree.scale)
+    rs2 = rs * rs
+    for c in range(m):
+        if cells[c, 1] - cells[c, 0] > _PRUNE_RUN:
+            # Skip a long run farther than this particle's own reach (quantised point-to-box
+            # distance, one unit of slack per axis for the floor).  Short runs are cheaper to
+            # scan than to test.
+            gx = max(max(cells[c, 2] - sx, sx - cells[c, 3]) - 1, 0)
+            gy = max(max(cells[c, 4] - sy, sy - cells[c, 5]) - 1, 0)
+            gz = max(max(cells[c, 6] - sz, sz - cells[c, 7]) - 1, 0)
+            if gx * gx + gy * gy + gz * gz > rs2:
+                continue
+        p0 = p
+        for t in range(cells[c, 0], cells[c, 1]):
+            dx = xs - spr[t, 0]
+            dy = ys - spr[t, 1]
+            dz = zs - spr[t, 2]
+            rr = rsr + spr[t, 3] + extra
+            ok = (sidx[t] > i) if upper else (t != s)
+            # Branch-free: the hit test is unpredictable (~10 % true), so it is added as 0/1
+            # instead of branched on.
+            hit = (dx * dx + dy * dy + dz * dz < rr * rr) & ok
+            p += np.int64(hit)
+        if p > p0:
+            mask |= cells[c, 8]
+    return p, mask
+
+
+@nb.njit(cache=True, inline='always')
+def _fill_row(tree, cells, m, s, upper, mask, p, pend, gbuf):
+    """Fill pass: write the neighbours of sorted slot s found in the runs of cells whose bit
+    is in mask to gbuf[p:pend]; returns the next free slot."""
+    spr = tree.spr
+    sidx = tree.sidx
+    extra = tree.extra
+    i = sidx[s]
+    xs = spr[s, 0]
+    ys = spr[s, 1]
+    zs = spr[s, 2]
+    rsr = spr[s, 3]
+    for c in range(m):
+        # Only the runs that had hits in the count pass are rescanned.
+        if (mask & cells[c, 8]) == 0:
+            continue
+        for t in range(cells[c, 0], cells[c, 1]):
+            dx = xs - spr[t, 0]
+            dy = ys - spr[t, 1]
+            dz = zs - spr[t, 2]
+            # Same expression order as brute_force_pairs and as row j, so the test is
+            # exactly symmetric.
+            rr = rsr + spr[t, 3] + extra
+            j = sidx[t]
+            ok = (j > i) if upper else (t != s)
+            hit = (dx * dx + dy * dy + dz * dz < rr * rr) & ok
+            # Branch-free: a miss only writes the next free slot of the SAME row, which a
+            # later hit overwrites; a full row is never written past its end.
+            if p < pend:
+                gbuf[p] = j
+            p += np.int64(hit)
+    return p
+
+
 @nb.njit(parallel=True, cache=True)
 def _rows(tree, upper, fill, ptr, start, nbr, hmask):
     """Count (fill=False) or write (fill=True) every particle's neighbour row of the Tree.
@@ -309,15 +499,12 @@ def _rows(tree, upper, fill, ptr, start, nbr, hmask):
     """
     spr = tree.spr
     sq = tree.sq
-    skey = tree.skey
     slev = tree.slev
     sidx = tree.sidx
     gstart = tree.gstart
     levs = tree.levs
     lstart = tree.lstart
     lrmax = tree.lrmax
-    dtab = tree.dtab
-    doff = tree.doff
     extra = tree.extra
     scale = tree.scale
     ngroup = gstart.shape[0] - 1
@@ -335,49 +522,15 @@ def _rows(tree, upper, fill, ptr, start, nbr, hmask):
             g1 = gstart[g + 1]
             lx = slev[g0]
             if fill:
-                if g1 - g0 + 1 > gofs.shape[0]:
-                    gofs = np.empty(2 * (g1 - g0) + 1, np.int64)
-                gofs[0] = 0
-                for s in range(g0, g1):
-                    i = sidx[s]
-                    ptr[s] = gofs[s - g0]       # local write position of row s
-                    gofs[s - g0 + 1] = gofs[s - g0] + start[i + 1] - start[i]
-                if gofs[g1 - g0] > gbuf.shape[0]:
-                    gbuf = np.empty(2 * gofs[g1 - g0], np.int64)
+                gbuf, gofs = _group_rows(gbuf, gofs, ptr, start, sidx, g0, g1)
             qx0, qx1, qy0, qy1, qz0, qz1, rg = _group_box(sq, spr, g0, g1)
             for li in range(levs.shape[0]):
                 ly = levs[li]
                 ry = lrmax[ly] + extra
                 rq = _reach_units(rg + ry, scale)
-                ux0 = max(qx0 - rq, 0)
-                ux1 = min(qx1 + rq, _QMAX)
-                uy0 = max(qy0 - rq, 0)
-                uy1 = min(qy1 + rq, _QMAX)
-                uz0 = max(qz0 - rq, 0)
-                uz1 = min(qz1 + rq, _QMAX)
-                # Cells are enumerated at the coarser of the two levels (<= 3 per axis), but a
-                # coarse group searching a finer level refines that while the box still spans
-                # <= _SPAN cells per axis: the prefix runs stay contiguous at any level in
-                # between, and scanning all small particles in 27 big cells would cost many
-                # times their true neighbours.
-                lc = min(lx, ly)
-                while lc < ly:
-                    sh = _BITS - lc - 1
-                    span = max((ux1 >> sh) - (ux0 >> sh),
-                               (uy1 >> sh) - (uy0 >> sh),
-                               (uz1 >> sh) - (uz0 >> sh)) + 1
-                    if span > _SPAN:
-                        break
-                    lc += 1
-                shc = _BITS - lc
-                k = 3 * (ly - lc)       # prefix shift from level-lc cells to level-ly keys
-                ax0 = ux0 >> shc
-                ax1 = ux1 >> shc
-                ay0 = uy0 >> shc
-                ay1 = uy1 >> shc
-                az0 = uz0 >> shc
-                az1 = uz1 >> shc
-                ncell = (ax1 - ax0 + 1) * (ay1 - ay0 + 1) * (az1 - az0 + 1)
+                cbox = _cell_box((qx0, qx1, qy0, qy1, qz0, qz1), rq, lx, ly)
+                ncell = ((cbox[2] - cbox[1] + 1) * (cbox[4] - cbox[3] + 1)
+                         * (cbox[6] - cbox[5] + 1))
                 if ncell > cells.shape[0]:
                     # The level choices bound this by _SPAN**3; stay correct regardless.
                     cells = np.empty((ncell, 9), np.int64)
@@ -388,124 +541,18 @@ def _rows(tree, upper, fill, ptr, start, nbr, hmask):
                         gmask |= hmask[s, li]
                     if gmask == 0:
                         continue
-                seg0 = lstart[ly]
-                seg1 = lstart[ly + 1]
-                base = doff[ly]
-                m = 0
-                nblock = 0
-                # The cells are visited as Morton-aligned blocks (2 cells on x, then 2x2 on
-                # x-y, then 2x2x2) whenever the box allows: such a block is ONE contiguous
-                # key range, so one run replaces up to 8 short runs (fewer look-ups, fewer
-                # pruning tests and fewer mispredicted loop exits; 27 cells -> 14 runs).
-                cz = az0
-                while cz <= az1:
-                    zl = 2 if (cz & 1) == 0 and cz < az1 else 1
-                    cy = ay0
-                    while cy <= ay1:
-                        yl = 2 if (cy & 1) == 0 and cy < ay1 else 1
-                        cx = ax0
-                        while cx <= ax1:
-                            xl = 2 if (cx & 1) == 0 and cx < ax1 else 1
-                            mx = xl
-                            my = yl if mx == 2 else 1
-                            mz = zl if my == 2 else 1
-                            nb_ = mx * my * mz
-                            for oz in range(0, zl, mz):
-                                bz = cz + oz
-                                kz = _spread(bz) << 2
-                                for oy in range(0, yl, my):
-                                    by = cy + oy
-                                    kyz = kz | (_spread(by) << 1)
-                                    for ox in range(0, xl, mx):
-                                        bx = cx + ox
-                                        c = kyz | _spread(bx)
-                                        bit = np.int64(1) << min(nblock, 30)  # >= 30 share
-                                        nblock += 1
-                                        if fill and (gmask & bit) == 0:
-                                            continue
-                                        if base >= 0:
-                                            t0 = dtab[base + (c << k)]
-                                            t1 = dtab[base + ((c + nb_) << k)]
-                                        else:
-                                            t0 = _lower_bound(skey, seg0, seg1, c << k)
-                                            t1 = _lower_bound(skey, t0, seg1, (c + nb_) << k)
-                                        if t0 < t1:
-                                            cells[m, 0] = t0
-                                            cells[m, 1] = t1
-                                            cells[m, 2] = bx << shc
-                                            cells[m, 3] = ((bx + mx) << shc) - 1
-                                            cells[m, 4] = by << shc
-                                            cells[m, 5] = ((by + my) << shc) - 1
-                                            cells[m, 6] = bz << shc
-                                            cells[m, 7] = ((bz + mz) << shc) - 1
-                                            cells[m, 8] = bit
-                                            m += 1
-                            cx += xl
-                        cy += yl
-                    cz += zl
+                m = _runs(tree, cbox, (ly, lstart[ly], lstart[ly + 1]), cells, gmask, fill)
                 if m == 0:
                     continue
                 for s in range(g0, g1):
-                    i = sidx[s]
-                    sx = sq[s, 0]
-                    sy = sq[s, 1]
-                    sz = sq[s, 2]
-                    xs = spr[s, 0]
-                    ys = spr[s, 1]
-                    zs = spr[s, 2]
-                    rsr = spr[s, 3]
-                    rs = _reach_units(rsr + ry, scale)
-                    rs2 = rs * rs
-                    p = ptr[s]
-                    pend = gofs[s - g0 + 1] if fill else 0
-                    mask = hmask[s, li]
-                    for c in range(m):
-                        bit = cells[c, 8]
-                        if fill:
-                            # Only the runs that had hits in the count pass are rescanned.
-                            if (mask & bit) == 0:
-                                continue
-                            for t in range(cells[c, 0], cells[c, 1]):
-                                dx = xs - spr[t, 0]
-                                dy = ys - spr[t, 1]
-                                dz = zs - spr[t, 2]
-                                # Same expression order as brute_force_pairs and as row j,
-                                # so the test is exactly symmetric.
-                                rr = rsr + spr[t, 3] + extra
-                                j = sidx[t]
-                                ok = (j > i) if upper else (t != s)
-                                hit = (dx * dx + dy * dy + dz * dz < rr * rr) & ok
-                                # Branch-free: a miss only writes the next free slot of the
-                                # SAME row, which a later hit overwrites; a full row is
-                                # never written past its end.
-                                if p < pend:
-                                    gbuf[p] = j
-                                p += np.int64(hit)
-                        else:
-                            if cells[c, 1] - cells[c, 0] > _PRUNE_RUN:
-                                # Skip a long run farther than this particle's own reach
-                                # (quantised point-to-box distance, one unit of slack per axis
-                                # for the floor).  Short runs are cheaper to scan than to test.
-                                gx = max(max(cells[c, 2] - sx, sx - cells[c, 3]) - 1, 0)
-                                gy = max(max(cells[c, 4] - sy, sy - cells[c, 5]) - 1, 0)
-                                gz = max(max(cells[c, 6] - sz, sz - cells[c, 7]) - 1, 0)
-                                if gx * gx + gy * gy + gz * gz > rs2:
-                                    continue
-                            p0 = p
-                            for t in range(cells[c, 0], cells[c, 1]):
-                                dx = xs - spr[t, 0]
-                                dy = ys - spr[t, 1]
-                                dz = zs - spr[t, 2]
-                                rr = rsr + spr[t, 3] + extra
-                                ok = (sidx[t] > i) if upper else (t != s)
-                                # Branch-free: the hit test is unpredictable (~10 % true),
-                                # so it is added as 0/1 instead of branched on.
-                                hit = (dx * dx + dy * dy + dz * dz < rr * rr) & ok
-                                p += np.int64(hit)
-                            if p > p0:
-                                mask |= bit
-                    hmask[s, li] = mask
-                    ptr[s] = p
+                    if fill:
+                        ptr[s] = _fill_row(tree, cells, m, s, upper, hmask[s, li], ptr[s],
+                                           gofs[s - g0 + 1], gbuf)
+                    else:
+                        p, mask = _count_row(tree, cells, m, s, ry, upper, ptr[s],
+                                             hmask[s, li])
+                        hmask[s, li] = mask
+                        ptr[s] = p
             if fill:
                 _emit_rows(gbuf, gofs, g0, g1, sidx, start, nbr)
 
