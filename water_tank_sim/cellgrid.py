@@ -1,33 +1,19 @@
 """Uniform cell grid: the neighbour search when every particle has (nearly) the same radius."""
-# Method
-# ------
-# This is the octree's single-level case (octree.py dispatches here when the largest search
-# diameter 2 r_max + extra is within GRID_RADIUS_RATIO of the smallest), done without the
-# multi-level machinery: cells of edge cs >= 2 r_max + extra over the points' bounding box,
-# cell index k = (cz * ny + cy) * nx + cx (x fastest), a counting sort of the particles by k
-# (stable: ties keep the index order, so the result is deterministic) into contiguous copies of
-# positions (and radii, unless all are equal), and a dense table of each cell's first sorted
-# particle.
+# Method. The octree's single-level case (octree.py dispatches here when the largest search
+# diameter 2 r_max + extra is within GRID_RADIUS_RATIO of the smallest): cells of edge
+# cs >= 2 r_max + extra over the points' bounding box, cell index k = (cz * ny + cy) * nx + cx
+# (x fastest), a stable counting sort of the particles by k into contiguous copies of the
+# positions (and radii, unless all are equal), and a dense table of each cell's first slot.
 #
 # Pairs are found once each, from the lower end of a half shell: sorted particle a tests the
-# later particles of its own cell and of the cell at +x (one contiguous run, because x is the
-# fastest index), and the three x-adjacent cells of each of the rows (dy, dz) = (+1, 0),
-# (-1, +1), (0, +1), (+1, +1) (one contiguous run each). Five runs, ~half the 27-cell
-# candidates, every candidate read from memory that the sort made contiguous.
-#
-# Output: two parallel passes over rows of cells (a cell's runs are found once for all its
-# particles), both testing LANES candidates at a time (simd.py: a vector test and a
-# compress-store, far cheaper than the scalar loop). The first counts each particle's
-# pairs; a prefix sum of the counts places them; the second writes (i, j) with original
-# indices straight into place. No slot is written by two threads, so the result does not
-# depend on the thread count. (The alternative, one pass writing into a block of slots per
-# particle and a compaction, tests each candidate once, but its blocks are fresh pages on
-# every call: ~70-100 MB, ~12 ms to fault in, at 1M. With the vector test a second test
-# costs less.) With equal radii no radius is loaded per candidate. grid_rows gives each
-# particle's whole neighbourhood as a row instead (the fluids' rows), with the same two
-# passes over 27 cells. The candidate test is the brute force's float expression, so the
-# pair set is identical to it. Order: the grid's (deterministic) order, or sorted by (i, j)
-# on request.
+# later particles of its own cell and of the cell at +x (one run, x being the fastest index),
+# and the three x-adjacent cells of the rows (dy, dz) = (+1, 0), (-1, +1), (0, +1), (+1, +1):
+# five contiguous runs. Two parallel passes over rows of cells, both testing LANES candidates
+# at a time (simd.py), count each particle's pairs, then write (i, j) straight into place
+# after a prefix sum; no slot is written by two threads, so the result does not depend on the
+# thread count (why two passes rather than one pass and a compaction: docs/decisions.md).
+# grid_rows gives each particle's whole 27-cell neighbourhood as a row (the fluids' rows). The
+# candidate test is the brute force's float expression, so the pair set is identical to it.
 from __future__ import annotations
 
 from typing import NamedTuple

@@ -1,40 +1,27 @@
 """Pointerless multi-level (loose) linear octree for neighbour search with mixed radii."""
-# Method
-# ------
-# Positions are quantised to 21-bit integer coordinates q in a cube around the domain and
-# interleaved into 63-bit Morton codes; a cell at level L (2**L cells per axis) is addressed by
-# the code prefix code >> 3*(21 - L).  Every particle lives at ONE level: the finest whose cell
-# edge is >= its search diameter 2*r + extra (plus a few quantisation units of slack), so a few
-# huge particles sit in a coarse level of their own and never inflate the cells of the many
-# small ones (that is what keeps mixed radii from turning O(N^2)).  Particles are sorted by
-# (level, code prefix at their level, index): each level is a contiguous segment of sorted
-# keys, each occupied cell a contiguous run in it, and the order is fully deterministic.  The
-# cube is stretched (< 2x) so that the smallest particles' cells are just wider than their
-# search diameter rather than anywhere up to 2x (8x the candidates), see _scale.
+# Method. Positions are quantised to 21-bit integer coordinates q in a cube around the domain
+# and interleaved into 63-bit Morton codes; a cell at level L (2**L cells per axis) is the code
+# prefix code >> 3*(21 - L). Every particle lives at ONE level, the finest whose cell edge is
+# >= its search diameter 2 r + extra (plus _SLACK units), so a few huge particles never inflate
+# the cells of the many small ones. Particles are sorted by (level, prefix at their level,
+# index): each level is a contiguous segment of sorted keys, each occupied cell ("group") a
+# run in it, and the order is fully deterministic. The cube is stretched (< 2x, _scale) so the
+# smallest particles' cells are just wider than their search diameter.
 #
-# Every pair is tested from both ends, so each CSR row is complete on its own (no atomics, no
-# scatter into other rows; rows are built in parallel and the result is independent of the
-# thread count).  For particle i and each occupied level L:
-#   * L coarser or equal: i scans the <= 27 level-L cells around itself;
-#   * L finer: i scans the <= 27 cells around itself at ITS OWN level (or a little finer); the
-#     level-L particles below such a cell are one contiguous run of the level-L segment,
-#     because the Morton prefix of a finer cell is its coarser ancestor.
-# Work is organised per occupied cell ("group"): the cell look-ups are done once per group,
-# as Morton-aligned blocks that are single runs (27 cells -> ~14 runs).  Correctness never
-# depends on the level choice: the enumerated cells always cover the quantised reach box
-# (with one unit of slack for the floor at each end); the levels only set how many cells and
-# candidates that is.  Candidates are tested with the same float expression as the brute
-# force reference, so results match it exactly and are symmetric bit for bit.
+# Every pair is tested from both ends, so each CSR row is complete on its own (rows are built
+# in parallel per group, no atomics; the result does not depend on the thread count). For a
+# group and each occupied level L, the <= 27 cells around it at the coarser of the two levels
+# (or a little finer, up to _SPAN per axis) are looked up as Morton-aligned blocks that are
+# single key runs; a finer level's particles below a cell are one run, since a finer cell's
+# prefix is its coarser ancestor. The enumerated cells always cover the quantised reach box,
+# so correctness never depends on the level choice. Candidates are tested with the brute
+# force's float expression: results match it exactly and are symmetric bit for bit.
 #
-# Cell look-up: binary search on the sorted keys of the level would work everywhere, but for a
-# level whose key space 8**L is small (<= ~4 per particle, the usual case of a filled tank) a
-# dense prefix-count table (the histogram of a counting sort: the first sorted index of every
-# key) gives any cell's or block's run with two loads instead of two ~20-step searches.
-# Sparse levels (clustered data in a big box, very fine levels) keep the binary search.
-#
-# Output: a count pass sizes the rows (and remembers which blocks held hits); a fill pass
-# rescans only those blocks, assembles each group's rows in a small buffer, sorts every row
-# (short rows by branch-free rank placement) and copies it into the preallocated CSR arrays.
+# Cell look-up: a dense prefix-count table per level (the first sorted index of every key)
+# where the level's key space is small; a binary search on the sorted keys elsewhere.
+# Output: a count pass sizes the rows and remembers which blocks held hits (hmask); a fill
+# pass rescans only those, assembles each group's rows in a small buffer, sorts each row and
+# copies it into the preallocated CSR arrays.
 from __future__ import annotations
 
 import operator

@@ -1,27 +1,18 @@
 """Vector candidate tests of the neighbour search: hits stored compressed."""
-# Why intrinsics
-# --------------
 # The search's inner loop tests a particle a against a run of candidate slots b and appends
-# each hit to a's list. Written in Numba, that loop stays scalar: the append (a store at a
-# position that depends on the previous hits) stops LLVM vectorising the distance test, so
-# each candidate costs ~17 instructions, and the short runs (~7 candidates) end in a
-# mispredicted loop exit.
-#
-# Here the same float expression runs on LANES candidates in one vector (hit_mask):
+# each hit to a's list. In plain Numba the append (a store whose position depends on the
+# previous hits) keeps LLVM from vectorising the distance test. Here the same float expression
 #     ((xa - x_b)^2 + (ya - y_b)^2) + (za - z_b)^2 < rr
-# without contraction into FMA (the rounding of the scalar test and of the brute force, so
-# the pair set is identical), with the lanes at or past the run's end masked off. The hits go
-# out with llvm.masked.compressstore (store_pairs, store_partners): one vpcompress with
-# AVX-512; on a CPU without it LLVM expands it into per-lane conditional stores, with the same
-# result, only slower. Lane order is kept, so the hits come out in slot order, as the scalar
-# loop wrote them (the gain over the scalar loop: docs/decisions.md).
+# runs on LANES candidates in one vector (hit_mask), without contraction into FMA (the
+# rounding of the scalar test and of the brute force, so the pair set is identical), lanes at
+# or past the run's end masked off. The hits go out in lane order with
+# llvm.masked.compressstore (store_pairs, store_partners): one vpcompress with AVX-512, per-lane
+# conditional stores elsewhere (same result). The gain: docs/decisions.md.
 #
 # Callers must make LANES - 1 slots past every run readable: the sorted copies they read
 # (positions, radii, original indices) carry LANES padding slots.
-#
-# Numba's cache keys a kernel on its own file only: after editing this one, delete the
-# cached kernels that use it (`make clean`, or the *.nbi/*.nbc of cellgrid), or they keep
-# the old code.
+# Numba's cache keys a kernel on its own file only: after editing this one, delete the cached
+# kernels that use it (`make clean`), or they keep the old code.
 from __future__ import annotations
 
 from llvmlite import ir

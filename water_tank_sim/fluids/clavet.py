@@ -8,98 +8,48 @@
 #      reused across substeps: Stability, below)
 #   2. viscosity impulses on approaching pairs, u = (v_i - v_j) . r_hat_ij > 0:
 #        I = dt (1 - q)(sigma u + beta u^2) r_hat_ij,  v_i -= I / 2, v_j += I / 2     (Alg. 5)
-#      then x* = x + v dt again (the paper applies them before the prediction; here they use
-#      the predicted geometry so that one neighbour search serves the whole substep)
+#      then x* = x + v dt again (applied on the predicted geometry, so that one neighbour
+#      search serves the whole substep)
 #   3. density rho_i = sum_j (1 - q)^2, near-density rho_near_i = sum_j (1 - q)^3, the walls
 #      adding the rest-fluid continuum (below); pressures, unilateral (below):
 #        P = k max(rho - rho0^, 0),   P_near = k_near max(rho_near - rho_near0^, 0)
 #   4. displacements D_ij = dt^2 (P (1 - q) + P_near (1 - q)^2) r_hat_ij, half to each end
-#      (Alg. 2); the walls see below
+#      (Alg. 2), gathered from one snapshot (Jacobi: deterministic, parallel, momentum-conserving):
+#        dx_i = -(dt^2 / 2) sum_j [(P_i + P_j)(1 - q) + (P_near_i + P_near_j)(1 - q)^2] r_hat_ij
 #   5. project x* into the walls; v = (x* - x) / dt; x = x*; walls.clamp_inside
 # Springs and plasticity (Alg. 3-4) are not implemented: no scene asks for elasticity.
 #
-# Gather (Jacobi) form. The paper applies each pair's displacement at once (Gauss-Seidel, order
-# dependent). Here every particle gathers both halves of its pairs from the same snapshot:
-#   dx_i = -(dt^2 / 2) sum_j [(P_i + P_j)(1 - q) + (P_near_i + P_near_j)(1 - q)^2] r_hat_ij
-# which is the same pairwise (momentum-conserving) interaction, deterministic and parallel.
-#
-# Energy. Step 4 is dx_i = dt^2 a_i with a_i = -grad_i Phi / m, the gradient of the internal
-# energy (per unit mass; the walls included, see below)
+# Energy. Step 4 is dx_i = dt^2 a_i, a_i = -grad_i Phi / m, with the internal energy
 #   Phi / m = (h / 4) sum_i e(rho_i) + (h / 6) sum_i e_near(rho_near_i),   e' = P, e_near' = P_near
-# (d rho_i / d x_i = (2 / h) sum_j (1 - q) r_hat_ij; the near term, (3 / h)(1 - q)^2, is scaled
-# by 1/6 instead of 1/4 so both sums keep the paper's D_ij; test_fluids checks this by finite
-# differences). The step is then dissipative: a mode of stiffness K evolves as
-# x+ = (1 - lam)(2 x - x-), lam = dt^2 K, whose amplitude shrinks by sqrt(1 - lam) per step
-# (the viscosity impulses and the wall projection only remove energy); so KE + PE (gravity) +
-# Phi can only fall, and KE + PE can exceed its start by no more than Phi(0), which therefore
-# has to be ~0. Phi ~ m c^2 (rho / rho0^ - 1)^2 / 2 per particle grows with the stiffness,
-# and three things stored it in the initial water, all released as motion in the first ticks:
-#  - tension and near-pressure. In the paper both pressures are two-sided and P_near is not
-#    measured from a rest value: the free surface (rho - rho0^ ~ -0.3) carries tension and
-#    the near-pressure pushes everywhere. A dam break at 10x / 100x the stiffness gained 11 % /
-#    49 % of its mechanical energy (the surface layer snapping in). Water at this scale has no
-#    appreciable surface tension (capillary length 2.7 mm), so here both pressures are
-#    unilateral and measured from the rest lattice (as PBF's constraint, and the usual clamp of
-#    weakly compressible SPH): Phi >= 0, and Phi = 0 on the rest lattice, whose surface and
-#    spray carry no energy; the near-pressure is only the extra short-range repulsion that
-#    keeps pairs from clustering under compression (NEAR_RATIO = k_near / k). The price: water
-#    pulled apart is not pulled back, so a collapsing column opens up inside for ~0.1 s (interior
-#    density deficits up to ~8 %, as PBF's).
-#  - the walls where they meet (Walls, below): +4.5 % density along every edge of the tank.
-#  - the lattice itself: the continuum behind a wall matches the first lattice layer, not the
-#    second (+0.4 %), and the spawn jitter (cfg.spawn_jitter r) compresses pairs; together 0.3 %
-#    of a dam's mechanical energy at the default stiffness, 33 % at 100x. New water is therefore
-#    relaxed before it moves (relax_new: gradient descent on Phi over the new rows only, the
-#    rest fixed, until they store < REST_TOL m g H): it moves by ~1 % of d (the mean 0.5 %),
-#    keeps its jitter where that does not compress, and starts at the model's rest.
+# (test_fluids checks it by finite differences); the step only removes energy, so KE + PE can
+# exceed its start by at most Phi(0). Hence both pressures are unilateral and measured from the
+# rest lattice (Phi >= 0, Phi = 0 at rest; no surface tension), and new water is relaxed to
+# rest before it moves (relax_new: gradient descent on Phi over the new rows only, until they
+# store < REST_TOL m g H). Why, with the energies measured: docs/decisions.md (Clavet).
 #
 # SI units and the sound speed. In the continuum limit a ~ -(h / 4) rho^ grad P, and with
 # P = k rho^ that is -c^2 grad(rho) / rho with c^2 = (h / 4) k rho0^2. Hence
 #   k = 4 c^2 / (h rho0^2) [m/s^2] (rho^ are dimensionless kernel sums; P is an acceleration),
-#   k_near = NEAR_RATIO k,   sigma = cfg.clavet_sigma c / h [1/s],   beta = BETA / h [1/m].
-# sigma and beta are the model's numerical viscosity (what keeps the relaxation stable); the
-# physical kinematic viscosity cfg.viscosity [m^2/s] is added on top as base.py's SPH
-# Laplacian (Morris et al. 1997) after the velocity update.
-# rho0^, rho_near0^ are the (1 - q)^2, (1 - q)^3 sums of the rest lattice of spacing d (self
-# excluded), so that lattice is at rest. c is a property of the fluid, not of the time step:
+#   k_near = NEAR_RATIO k,   sigma = cfg.clavet_sigma c / h [1/s],   beta = BETA / h [1/m],
 #   c = sqrt(cfg.fluid_stiffness) c0,   c0 = 10 sqrt(2 g H)  (Monaghan's c0^2 = 200 g H)
-# with H the inner height of the tank (no water can fall further in it, so sqrt(2 g H) bounds
-# the flow speed of a fixed tank) and g = max(cfg.gravity, 9.81 m/s^2) (a weightless tank keeps
-# the fluid of standard gravity). Mach <= 0.1: density variations ~ Mach^2 <= 1 %, hydrostatic
-# compression g depth / c^2 <= 0.5 %. A tank driven faster than sqrt(2 g H) compresses the
-# water more (raise fluid_stiffness); the CFL rule of the simulator still adds its substeps.
+# with H the tank's inner height and g = max(cfg.gravity, 9.81 m/s^2); Mach <= 0.1.
+# rho0^, rho_near0^ are the (1 - q)^2, (1 - q)^3 sums of the rest lattice of spacing d (self
+# excluded). sigma and beta are the model's numerical viscosity; the physical kinematic
+# viscosity cfg.viscosity [m^2/s] is base.py's SPH Laplacian (Morris et al. 1997) on top.
 #
-# Walls. The continuum behind a wall does not move and has no pressure of its own, so its force
-# is the gradient of its density contribution (mirroring P_wall = P_i would not be the gradient
-# of any energy and pumps energy into resting water). Where walls meet, the regions behind them
-# overlap; summing the half-spaces counted an edge's quarter-space twice (+4.5 % density at an
-# edge, +13 % in a corner: stored energy, and a force pushing water out of the corners). The
-# walls' kernel sum is instead the union, rho_w = T (1 - prod_k (1 - F(s_k) / T)) (T the whole
-# support's sum: exact for one wall, the inclusion-exclusion of independent fractions where
-# walls meet: -0.4 % at a lattice edge, -0.8 % in a corner), and its exact gradient is
+# Walls. The continuum behind a wall does not move and has no pressure of its own: its force is
+# the gradient of its density contribution. Where walls meet, the walls' kernel sum is the union
+#   rho_w = T (1 - prod_k (1 - F(s_k) / T)),
 #   d rho_w / d x_i = -sum_k A(s_k) n_k prod_{l != k} (1 - F(s_l) / T)      (A = -dF/ds)
-# F evaluated at s + shift, the shift calibrated per kernel (base.wall_shift) so the first
-# lattice layer at a wall has the interior's sum of (1 - q)^2 and of (1 - q)^3 (the (1 - q)^2
-# shift alone left that layer's near-density 2.9 % high). The reported SPH density uses the
-# same union (FluidModel.wall_union).
+# (T the whole support's sum), F evaluated at s + base.wall_shift so the first lattice layer
+# has the interior's sums. The reported SPH density uses the same union (FluidModel.wall_union).
 #
-# Stability. Step 4 is explicit: unstable for lam > 4/3. lam_max scales with the stiffness
-# number kappa = (c dt / h)^2; measured (unilateral pressures) on kicked still water and dam
-# breaks at 1x and 10x, kappa <= 0.42 is stable and 0.53 blows up (the two-sided pressures of
-# the paper blew up from 0.2). min_substeps() takes the substeps per tick that keep kappa <=
-# KAPPA_MAX = 0.25 (c dt_sub <= h / 2); the simulator refuses a config that needs more than
-# max_substeps (Simulator.check_stable). The CFL rule of the simulator adds substeps for fast
-# water or walls, which only lowers kappa. As c no longer follows the substep, a longer tick
-# costs proportionally more substeps: the default scenes at 60 Hz take 23 (dam_break_clavet)
-# and 15 (tilt_clavet); rate_hz 1 needs 1,373 and is refused unless max_substeps allows it.
-# At Mach 0.1 a particle moves ~h / 20 per substep, so the neighbour rows are a two-level
-# Verlet list (base.FluidModel.cut_rows): rows of reach (1 + SKIN) h from a search, and the
-# rows cut from them to (1 + CUT) h by the first pass that needs new ones (the viscosity pass,
-# while it reads them), which all passes read while no pair has moved by more than CUT h since.
-# A pass then reads ~1.3 entries per pair in the support instead of ~2.6, and the loops over
-# the cut rows have no branch (kernels clamped to 0 beyond h).
-# Pressure (reported): p = rho0 ((h / 4) rho0^ P + (h / 6) rho_near0^ P_near), the continuum
-# pressure of the same accelerations (hydrostatic slope within ~10 % at rest).
+# Stability. Step 4 is explicit; min_substeps() keeps the stiffness number kappa = (c dt / h)^2
+# <= KAPPA_MAX (c dt_sub <= h / 2), and the simulator refuses a config that needs more than
+# max_substeps (Simulator.check_stable). The neighbour rows are a two-level Verlet list
+# (base.FluidModel.cut_rows): rows of reach (1 + SKIN) h from a search, cut to (1 + CUT) h by
+# the first pass that needs them, read while no pair has moved by more than CUT h.
+# Pressure (reported): p = rho0 ((h / 4) rho0^ P + (h / 6) rho_near0^ P_near) [Pa].
 
 from __future__ import annotations
 
