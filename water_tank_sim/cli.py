@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from .bags.errors import BagError
-from .config import SPECS, make_config
+from .config import SPECS, Config, make_config
 from .errors import ConfigError
 from .scenes import COMPONENTS, SCENES
 
@@ -46,13 +46,18 @@ def cmd_scenes(args: argparse.Namespace) -> int:
     return 0
 
 
+def scene_config(args: argparse.Namespace) -> Config:
+    """The configuration of `--scene` with the `--set key=value` overrides (run, view)."""
+    values: dict[str, object] = parse_sets(args.set or [])
+    values['scene'] = args.scene
+    return make_config(values)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """Run a scene headless, as fast as possible."""
     from .simulator import Simulator
 
-    values: dict[str, object] = parse_sets(args.set or [])
-    values['scene'] = args.scene
-    cfg = make_config(values)
+    cfg = scene_config(args)
     sim = Simulator(cfg)
     ticks = int(round(args.duration * cfg.rate_hz))
     recorder = None
@@ -88,10 +93,9 @@ def cmd_view(args: argparse.Namespace) -> int:
     """Run a scene in real time, served to Foxglove over a WebSocket (no DDS)."""
     from .live.view import View
 
-    values: dict[str, object] = parse_sets(args.set or [])
-    values['scene'] = args.scene
+    cfg = scene_config(args)
     try:
-        view = View(make_config(values), host=args.host, port=args.port)
+        view = View(cfg, host=args.host, port=args.port)
     except RuntimeError as exc:  # the SDK cannot bind
         print(f'water-tank view: cannot serve on {args.host}:{args.port}: {exc}', file=sys.stderr)
         return 2

@@ -251,7 +251,22 @@ class Recording:
         self.bg.close()
 
 
-class NodeRecorder:
+class _Recorder:
+    """What both recorders share: their Recording and its counters."""
+
+    _rec: Recording
+
+    @property
+    def recording(self) -> Recording:
+        """The recorder core."""
+        return self._rec
+
+    def stats(self) -> dict[str, Any]:
+        """Counters for diagnostics (messages, bytes, files, queued, dropped, error)."""
+        return self._rec.stats()
+
+
+class NodeRecorder(_Recorder):
     """Records the rclpy node (see node.py: the recorder hooks)."""
 
     def __init__(self, node: Any, path: str) -> None:
@@ -277,11 +292,6 @@ class NodeRecorder:
         self._error_told = False
         node.get_logger().info(f'record: recording to {self._rec.path} '
                                f'({opts["record_storage"]}, version {opts["record_version"]})')
-
-    @property
-    def recording(self) -> Recording:
-        """The recorder core."""
-        return self._rec
 
     def wants(self, topic: str) -> bool:
         """Should the node build this output for the recording?"""
@@ -336,10 +346,6 @@ class NodeRecorder:
             self._logger().warning(f'record: the writer is behind (disk too slow?); '
                                    f'{bg.dropped} output messages dropped so far')
 
-    def stats(self) -> dict[str, Any]:
-        """Counters for diagnostics (messages, bytes, files, queued, dropped, error)."""
-        return self._rec.stats()
-
     def close(self) -> None:
         """Complete the bag (Ctrl-C, SIGTERM, node shutdown)."""
         self._rec.close()
@@ -350,7 +356,7 @@ class NodeRecorder:
             f'file(s), {st["dropped"]} dropped')
 
 
-class HeadlessRecorder:
+class HeadlessRecorder(_Recorder):
     """Records `water-tank run --bag`: what the node would publish, without DDS."""
 
     def __init__(self, sim: Any, path: str | Path, *, storage: str = 'mcap', version: int = 9,
@@ -388,11 +394,6 @@ class HeadlessRecorder:
         self.publisher = TickPublisher(self.types, 'water-tank run')
         self._next_status = float(opts['status_period'])
         self._error_told = False
-
-    @property
-    def recording(self) -> Recording:
-        """The recorder core."""
-        return self._rec
 
     def set_options(self, node_options: dict[str, Any]) -> None:
         """Change node options (logged as an `options` event)."""
@@ -440,10 +441,6 @@ class HeadlessRecorder:
         if err is not None and not self._error_told:
             self._error_told = True
             self._log(f'record: {err}; simulating on')
-
-    def stats(self) -> dict[str, Any]:
-        """Counters (messages, bytes, files, queued, dropped, error)."""
-        return self._rec.stats()
 
     def close(self) -> None:
         """Complete the bag."""
