@@ -23,48 +23,37 @@
 #      (Eq. 17) as a separate smoothing rate (base.viscous_velocities); no wall term: the walls
 #      are free-slip
 #   6. x = x*; final walls.clamp_inside (safety: never leaves the tank)
-# The substep comes from the simulator's CFL rule on h (FluidModel.max_substep): one to three
-# per 60 Hz tick for water at rest to a dam break's surge. The Jacobi iterations remove the
-# compression a substep adds (gravity's g dt^2 per layer) only slowly over a deep column (the
-# error falls as ~1 / iterations^2 and grows with dt^2 and the depth in layers), which is why
-# larger steps need more iterations or the acceleration.
+# The substep comes from the simulator's CFL rule on h (FluidModel.max_substep). The Jacobi
+# iterations remove the compression a substep adds only slowly over a deep column (the error
+# falls as ~1 / iterations^2 and grows with dt^2 and the depth in layers): larger steps need
+# more iterations or the acceleration.
 # Vorticity confinement (Eq. 15-16) is not used: the tank scenes want settling, not energy.
 #
 # SI units, arbitrary masses: with w = 1/m the PBD weights, lambda has units kg m^2. The
-# constraint is unilateral (C clamped at 0) so a surface particle with a density deficit is not
-# pulled in; the artificial pressure s_corr = -k' (W_ij / W(0.2 h))^4 lambda_ref (Eq. 13) keeps
-# particles from pairing, lambda_ref = rho0^2 / (m S0) being the lambda of a unit compression
-# in the rest lattice. With the clamp there is no tension to cause pairing, so it is small.
-# eps (constraint force mixing, Eq. 11) is EPS_REL times the rest-lattice denominator, so it
-# is independent of units and resolution.
-# K = kernel_sum: the poly6 sum of the rest lattice over rho0 (1.0098 at h = 2 d). The solver's
-# density (and the reported one) is divided by it, so the lattice the scenes spawn, each
-# particle a cube d^3 of mass rho0 d^3, is at rho0 (and its volume is the reported n d^3).
-# The walls are the rest-fluid continuum of kernels.py: they add rho0 T (1 - prod_k (1 - F(s_k)
-# / T)) to the density, the union of their half-spaces (T = F's whole-support value; exact for
-# one wall, and where walls meet the region behind both is counted once: the sum counted +4 %
-# at a lattice edge, +11 % in a corner), and its gradient -sum_k A(s_k) n_k prod_{l != k} (1 -
-# F(s_l) / T) to grad_i C_i (wall_gradient), so the solver itself keeps particles off the
-# planes (no pile-up on one plane) and the projection is only the hard limit. Because walls
-# act on positions only, the velocity update of step 4 carries the wall's motion; no velocity
-# is reflected.
-# Time step. The solve removes a compression within one substep, and step 4 turns that move
-# into a speed ~ C h / dt: so whatever compression the positions have before the water moves
-# must be ~0, or still water starts moving the faster the smaller dt is. Hence the union at
-# the walls, K, and step 0: new water is relaxed (relax(): the same passes, positions only,
-# the older rows fixed) until no particle is compressed by more than REST_TOL; it moves by
-# < 1 % of d (the lattice's second layer at a wall is +0.15 % per wall, the spawn jitter up
-# to +1.4 %). cfg.pbf_scorr is k, the s_corr multiplier summed over the iterations of a
-# substep of REFERENCE_DT, and an artificial pressure is a force, so a substep of dt gets
+# constraint is unilateral (C clamped at 0): no tension, so a surface particle with a density
+# deficit is not pulled in; the artificial pressure s_corr = -k' (W_ij / W(0.2 h))^4 lambda_ref
+# (Eq. 13), lambda_ref = rho0^2 / (m S0) the lambda of a unit compression in the rest lattice,
+# keeps particles from pairing. eps (Eq. 11) is EPS_REL times the rest-lattice denominator
+# (independent of units and resolution).
+# K = kernel_sum: the poly6 sum of the rest lattice over rho0. The solver's (and the reported)
+# density is divided by it, so the spawned lattice (each particle a cube d^3 of mass rho0 d^3)
+# is at rho0 and its volume is the reported n d^3.
+# Walls: the rest-fluid continuum of kernels.py adds rho0 T (1 - prod_k (1 - F(s_k) / T)) to
+# the density (the union of the half-spaces, T = F's whole-support value) and its gradient
+# -sum_k A(s_k) n_k prod_{l != k} (1 - F(s_l) / T) to grad_i C_i (wall_gradient): the solver
+# itself keeps particles off the planes and the projection is only the hard limit. Walls act
+# on positions only; step 4 carries the wall's motion into the velocities.
+# Time step. Step 4 turns the solve's move into a speed ~ C h / dt, so new water must start
+# uncompressed: hence the union at the walls, K, and step 0 (relax(): the same passes,
+# positions only, the older rows fixed, until no particle is compressed by more than
+# REST_TOL). cfg.pbf_scorr is k, the s_corr multiplier summed over the iterations of a substep
+# of REFERENCE_DT; an artificial pressure is a force, so a substep of dt gets
 # k' = k (dt / REFERENCE_DT)^2 / iterations per iteration (scorr_multiplier). With finite
-# iterations the fluid is slightly compressible (a settled column keeps
-# ~3 % at the floor with the defaults), the less so the smaller dt: a state made with one
-# setting and run with a finer one would release that compression at once (benchmarks/
-# accuracy.py relaxes its dam column for this reason).
-# Pressure: p_i = -(rho0 / (K m dt^2)) sum_iterations lambda_i (the SPH pressure that would
-# make the same displacement in one step). At rest it grows monotonically with depth, ~1.3-1.5
-# times rho0 g depth at the test resolution: a multiplier, not a measured pressure (the floor
-# reacts to lambda_i alone, and Jacobi iterations overshoot before the clamp stops them).
+# iterations the fluid is slightly compressible, the less so the smaller dt (a state made with
+# one setting releases that compression when run with a finer one).
+# Pressure: p_i = -(rho0 / (K m dt^2)) sum_iterations lambda_i [Pa] (the SPH pressure that
+# would make the same displacement in one step): grows monotonically with depth, a multiplier
+# of rho0 g depth rather than a measured pressure.
 # All passes gather (each particle writes only its own rows): deterministic and parallel.
 
 from __future__ import annotations
