@@ -8,9 +8,10 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from .bags.errors import BagError
-from .config import SPECS, make_config
+from .config import SPECS, Config, make_config
 from .errors import ConfigError
 from .scenes import COMPONENTS, SCENES
 
@@ -45,13 +46,18 @@ def cmd_scenes(args: argparse.Namespace) -> int:
     return 0
 
 
+def scene_config(args: argparse.Namespace) -> Config:
+    """The configuration of `--scene` with the `--set key=value` overrides (run, view)."""
+    values: dict[str, object] = parse_sets(args.set or [])
+    values['scene'] = args.scene
+    return make_config(values)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """Run a scene headless, as fast as possible."""
     from .simulator import Simulator
 
-    values: dict[str, object] = parse_sets(args.set or [])
-    values['scene'] = args.scene
-    cfg = make_config(values)
+    cfg = scene_config(args)
     sim = Simulator(cfg)
     ticks = int(round(args.duration * cfg.rate_hz))
     recorder = None
@@ -87,10 +93,9 @@ def cmd_view(args: argparse.Namespace) -> int:
     """Run a scene in real time, served to Foxglove over a WebSocket (no DDS)."""
     from .live.view import View
 
-    values: dict[str, object] = parse_sets(args.set or [])
-    values['scene'] = args.scene
+    cfg = scene_config(args)
     try:
-        view = View(make_config(values), host=args.host, port=args.port)
+        view = View(cfg, host=args.host, port=args.port)
     except RuntimeError as exc:  # the SDK cannot bind
         print(f'water-tank view: cannot serve on {args.host}:{args.port}: {exc}', file=sys.stderr)
         return 2
@@ -194,15 +199,13 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of `water-tank`."""
-    p = argparse.ArgumentParser(prog='water-tank', description=__doc__)
-    sub = p.add_subparsers(dest='command', required=True)
-
+def _add_scenes(sub: Any) -> None:
     sp = sub.add_parser('scenes', help='list scenes and what each one uses')
     sp.add_argument('-v', '--verbose', action='store_true', help='also list every config key')
     sp.set_defaults(func=cmd_scenes)
 
+
+def _add_run(sub: Any) -> None:
     rp = sub.add_parser('run', help='run a scene headless, as fast as possible')
     rp.add_argument('--scene', default='cube_drop', help='scene name (see `water-tank scenes`)')
     rp.add_argument('--duration', type=float, default=1.0, help='simulated seconds')
@@ -218,6 +221,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help='start a new bag file after this much sim time (0: never)')
     rp.set_defaults(func=cmd_run)
 
+
+def _add_view(sub: Any) -> None:
     vp = sub.add_parser('view', help='run a scene live for Foxglove (WebSocket, no DDS)')
     vp.add_argument('--scene', default='cube_drop', help='scene name (see `water-tank scenes`)')
     vp.add_argument('--port', type=int, default=8765, help='WebSocket port (0: any free port)')
@@ -229,6 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help='override a configuration key (repeatable)')
     vp.set_defaults(func=cmd_view)
 
+
+def _add_bag(sub: Any) -> None:
     bp = sub.add_parser('bag', help='inspect or repair a bag')
     bsub = bp.add_subparsers(dest='bag_command', required=True)
     ip = bsub.add_parser('info', help='topics, counts, duration, scene, configuration')
@@ -246,6 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument('--ticks', type=int, default=10, help='ticks per mode')
     cp.set_defaults(func=cmd_bag_cost)
 
+
+def _add_replay(sub: Any) -> None:
     pp = sub.add_parser('replay', help='publish a bag on the ROS graph with its timing and QoS')
     pp.add_argument('bag', help='bag directory')
     pp.add_argument('--rate', type=float, default=1.0, help='playback speed factor')
@@ -258,12 +267,17 @@ def build_parser() -> argparse.ArgumentParser:
                     help='ROS arguments (e.g. remapping), passed to rclpy')
     pp.set_defaults(func=cmd_replay)
 
+
+def _add_resim(sub: Any) -> None:
     sp = sub.add_parser('resim', help='re-run a recorded simulation and check it matches')
     sp.add_argument('bag', help='bag directory')
     sp.add_argument('--out', metavar='BAG2', help='also record the re-simulation here')
     sp.add_argument('--tolerance', type=float, default=0.0, metavar='M',
                     help='allowed position difference [m] (default 0: bit-identical)')
     sp.set_defaults(func=cmd_resim)
+
+
+def _add_render(sub: Any) -> None:
     dp = sub.add_parser('render', help='draw a recorded run: PNG, GIF or MP4, diagnostics plots')
     dp.add_argument('bag', help='bag directory (recorded by the node or `run --bag`)')
     dp.add_argument('-o', '--out', metavar='OUT',
@@ -301,11 +315,22 @@ def build_parser() -> argparse.ArgumentParser:
                     help='progress bar on stderr (default: when stderr is a terminal)')
     dp.set_defaults(func=cmd_render)
 
+
+def _add_bench(sub: Any) -> None:
     np_ = sub.add_parser('bench', help='benchmarks: perf, accuracy (work-precision), stability')
     np_.add_argument('kind', choices=('perf', 'accuracy', 'stability', 'soak', 'foxglove_cost'))
     np_.add_argument('rest', nargs=argparse.REMAINDER,
                      help='options of that benchmark (--quick, --out DIR, ...; see --help)')
     np_.set_defaults(func=cmd_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of `water-tank`: one helper adds each subcommand."""
+    p = argparse.ArgumentParser(prog='water-tank', description=__doc__)
+    sub = p.add_subparsers(dest='command', required=True)
+    for add in (_add_scenes, _add_run, _add_view, _add_bag, _add_replay, _add_resim,
+                _add_render, _add_bench):
+        add(sub)
     return p
 
 

@@ -1,40 +1,27 @@
 """Pointerless multi-level (loose) linear octree for neighbour search with mixed radii."""
-# Method
-# ------
-# Positions are quantised to 21-bit integer coordinates q in a cube around the domain and
-# interleaved into 63-bit Morton codes; a cell at level L (2**L cells per axis) is addressed by
-# the code prefix code >> 3*(21 - L).  Every particle lives at ONE level: the finest whose cell
-# edge is >= its search diameter 2*r + extra (plus a few quantisation units of slack), so a few
-# huge particles sit in a coarse level of their own and never inflate the cells of the many
-# small ones (that is what keeps mixed radii from turning O(N^2)).  Particles are sorted by
-# (level, code prefix at their level, index): each level is a contiguous segment of sorted
-# keys, each occupied cell a contiguous run in it, and the order is fully deterministic.  The
-# cube is stretched (< 2x) so that the smallest particles' cells are just wider than their
-# search diameter rather than anywhere up to 2x (8x the candidates), see _scale.
+# Method. Positions are quantised to 21-bit integer coordinates q in a cube around the domain
+# and interleaved into 63-bit Morton codes; a cell at level L (2**L cells per axis) is the code
+# prefix code >> 3*(21 - L). Every particle lives at ONE level, the finest whose cell edge is
+# >= its search diameter 2 r + extra (plus _SLACK units), so a few huge particles never inflate
+# the cells of the many small ones. Particles are sorted by (level, prefix at their level,
+# index): each level is a contiguous segment of sorted keys, each occupied cell ("group") a
+# run in it, and the order is fully deterministic. The cube is stretched (< 2x, _scale) so the
+# smallest particles' cells are just wider than their search diameter.
 #
-# Every pair is tested from both ends, so each CSR row is complete on its own (no atomics, no
-# scatter into other rows; rows are built in parallel and the result is independent of the
-# thread count).  For particle i and each occupied level L:
-#   * L coarser or equal: i scans the <= 27 level-L cells around itself;
-#   * L finer: i scans the <= 27 cells around itself at ITS OWN level (or a little finer); the
-#     level-L particles below such a cell are one contiguous run of the level-L segment,
-#     because the Morton prefix of a finer cell is its coarser ancestor.
-# Work is organised per occupied cell ("group"): the cell look-ups are done once per group,
-# as Morton-aligned blocks that are single runs (27 cells -> ~14 runs).  Correctness never
-# depends on the level choice: the enumerated cells always cover the quantised reach box
-# (with one unit of slack for the floor at each end); the levels only set how many cells and
-# candidates that is.  Candidates are tested with the same float expression as the brute
-# force reference, so results match it exactly and are symmetric bit for bit.
+# Every pair is tested from both ends, so each CSR row is complete on its own (rows are built
+# in parallel per group, no atomics; the result does not depend on the thread count). For a
+# group and each occupied level L, the <= 27 cells around it at the coarser of the two levels
+# (or a little finer, up to _SPAN per axis) are looked up as Morton-aligned blocks that are
+# single key runs; a finer level's particles below a cell are one run, since a finer cell's
+# prefix is its coarser ancestor. The enumerated cells always cover the quantised reach box,
+# so correctness never depends on the level choice. Candidates are tested with the brute
+# force's float expression: results match it exactly and are symmetric bit for bit.
 #
-# Cell look-up: binary search on the sorted keys of the level would work everywhere, but for a
-# level whose key space 8**L is small (<= ~4 per particle, the usual case of a filled tank) a
-# dense prefix-count table (the histogram of a counting sort: the first sorted index of every
-# key) gives any cell's or block's run with two loads instead of two ~20-step searches.
-# Sparse levels (clustered data in a big box, very fine levels) keep the binary search.
-#
-# Output: a count pass sizes the rows (and remembers which blocks held hits); a fill pass
-# rescans only those blocks, assembles each group's rows in a small buffer, sorts every row
-# (short rows by branch-free rank placement) and copies it into the preallocated CSR arrays.
+# Cell look-up: a dense prefix-count table per level (the first sorted index of every key)
+# where the level's key space is small; a binary search on the sorted keys elsewhere.
+# Output: a count pass sizes the rows and remembers which blocks held hits (hmask); a fill
+# pass rescans only those, assembles each group's rows in a small buffer, sorts each row and
+# copies it into the preallocated CSR arrays.
 from __future__ import annotations
 
 import operator
@@ -295,6 +282,196 @@ def _emit_rows(gbuf, gofs, g0, g1, sidx, start, nbr):
                 nbr[o + t - a] = gbuf[t]
 
 
+@nb.njit(cache=True, inline='always')
+def _group_rows(gbuf, gofs, ptr, start, sidx, g0, g1):
+    """Fill pass: lay the group's rows out in gbuf (row s at gofs[s - g0], its length from
+    start) and point ptr[s] at its first slot; returns (gbuf, gofs), grown if too small."""
+    if g1 - g0 + 1 > gofs.shape[0]:
+        gofs = np.empty(2 * (g1 - g0) + 1, np.int64)
+    gofs[0] = 0
+    for s in range(g0, g1):
+        i = sidx[s]
+        ptr[s] = gofs[s - g0]       # local write position of row s
+        gofs[s - g0 + 1] = gofs[s - g0] + start[i + 1] - start[i]
+    if gofs[g1 - g0] > gbuf.shape[0]:
+        gbuf = np.empty(2 * gofs[g1 - g0], np.int64)
+    return gbuf, gofs
+
+
+@nb.njit(cache=True, inline='always')
+def _cell_box(gbox, rq, lx, ly):
+    """The group's quantised box gbox (qx0, qx1, qy0, qy1, qz0, qz1) grown by rq units, as a
+    range of cells: (lc, ax0, ax1, ay0, ay1, az0, az1), cells of level lc."""
+    qx0, qx1, qy0, qy1, qz0, qz1 = gbox
+    ux0 = max(qx0 - rq, 0)
+    ux1 = min(qx1 + rq, _QMAX)
+    uy0 = max(qy0 - rq, 0)
+    uy1 = min(qy1 + rq, _QMAX)
+    uz0 = max(qz0 - rq, 0)
+    uz1 = min(qz1 + rq, _QMAX)
+    # Cells are enumerated at the coarser of the two levels (<= 3 per axis), but a coarse
+    # group searching a finer level refines that while the box still spans <= _SPAN cells per
+    # axis: the prefix runs stay contiguous at any level in between, and scanning all small
+    # particles in 27 big cells would cost many times their true neighbours.
+    lc = min(lx, ly)
+    while lc < ly:
+        sh = _BITS - lc - 1
+        span = max((ux1 >> sh) - (ux0 >> sh),
+                   (uy1 >> sh) - (uy0 >> sh),
+                   (uz1 >> sh) - (uz0 >> sh)) + 1
+        if span > _SPAN:
+            break
+        lc += 1
+    shc = _BITS - lc
+    return (lc, ux0 >> shc, ux1 >> shc, uy0 >> shc, uy1 >> shc, uz0 >> shc, uz1 >> shc)
+
+
+@nb.njit(cache=True, inline='always')
+def _runs(tree, cbox, seg, cells, gmask, fill):
+    """Look up the occupied runs of the cells cbox (_cell_box) at level seg = (ly, seg0,
+    seg1) and write them to cells[m] = (t0, t1, box in units, block bit); returns m.
+
+    The cells are visited as Morton-aligned blocks (2 cells on x, then 2x2 on x-y, then
+    2x2x2) whenever the box allows: such a block is ONE contiguous key range, so one run
+    replaces up to 8 short runs (fewer look-ups, fewer pruning tests and fewer mispredicted
+    loop exits; 27 cells -> 14 runs). In the fill pass (fill) blocks whose bit is not in
+    gmask (no hit in the count pass) are not even looked up."""
+    lc, ax0, ax1, ay0, ay1, az0, az1 = cbox
+    ly, seg0, seg1 = seg
+    dtab = tree.dtab
+    skey = tree.skey
+    base = tree.doff[ly]
+    shc = _BITS - lc
+    k = 3 * (ly - lc)       # prefix shift from level-lc cells to level-ly keys
+    m = 0
+    nblock = 0
+    cz = az0
+    while cz <= az1:
+        zl = 2 if (cz & 1) == 0 and cz < az1 else 1
+        cy = ay0
+        while cy <= ay1:
+            yl = 2 if (cy & 1) == 0 and cy < ay1 else 1
+            cx = ax0
+            while cx <= ax1:
+                xl = 2 if (cx & 1) == 0 and cx < ax1 else 1
+                mx = xl
+                my = yl if mx == 2 else 1
+                mz = zl if my == 2 else 1
+                nb_ = mx * my * mz
+                for oz in range(0, zl, mz):
+                    bz = cz + oz
+                    kz = _spread(bz) << 2
+                    for oy in range(0, yl, my):
+                        by = cy + oy
+                        kyz = kz | (_spread(by) << 1)
+                        for ox in range(0, xl, mx):
+                            bx = cx + ox
+                            c = kyz | _spread(bx)
+                            bit = np.int64(1) << min(nblock, 30)  # >= 30 share
+                            nblock += 1
+                            if fill and (gmask & bit) == 0:
+                                continue
+                            if base >= 0:
+                                t0 = dtab[base + (c << k)]
+                                t1 = dtab[base + ((c + nb_) << k)]
+                            else:
+                                t0 = _lower_bound(skey, seg0, seg1, c << k)
+                                t1 = _lower_bound(skey, t0, seg1, (c + nb_) << k)
+                            if t0 < t1:
+                                cells[m, 0] = t0
+                                cells[m, 1] = t1
+                                cells[m, 2] = bx << shc
+                                cells[m, 3] = ((bx + mx) << shc) - 1
+                                cells[m, 4] = by << shc
+                                cells[m, 5] = ((by + my) << shc) - 1
+                                cells[m, 6] = bz << shc
+                                cells[m, 7] = ((bz + mz) << shc) - 1
+                                cells[m, 8] = bit
+                                m += 1
+                cx += xl
+            cy += yl
+        cz += zl
+    return m
+
+
+@nb.njit(cache=True, inline='always')
+def _count_row(tree, cells, m, s, ry, upper, p, mask):
+    """Count pass: add the hits of sorted slot s in the m runs of cells to p, and the bits of
+    the runs that held any to mask; returns (p, mask)."""
+    spr = tree.spr
+    sq = tree.sq
+    sidx = tree.sidx
+    extra = tree.extra
+    i = sidx[s]
+    sx = sq[s, 0]
+    sy = sq[s, 1]
+    sz = sq[s, 2]
+    xs = spr[s, 0]
+    ys = spr[s, 1]
+    zs = spr[s, 2]
+    rsr = spr[s, 3]
+    rs = _reach_units(rsr + ry, tree.scale)
+    rs2 = rs * rs
+    for c in range(m):
+        if cells[c, 1] - cells[c, 0] > _PRUNE_RUN:
+            # Skip a long run farther than this particle's own reach (quantised point-to-box
+            # distance, one unit of slack per axis for the floor).  Short runs are cheaper to
+            # scan than to test.
+            gx = max(max(cells[c, 2] - sx, sx - cells[c, 3]) - 1, 0)
+            gy = max(max(cells[c, 4] - sy, sy - cells[c, 5]) - 1, 0)
+            gz = max(max(cells[c, 6] - sz, sz - cells[c, 7]) - 1, 0)
+            if gx * gx + gy * gy + gz * gz > rs2:
+                continue
+        p0 = p
+        for t in range(cells[c, 0], cells[c, 1]):
+            dx = xs - spr[t, 0]
+            dy = ys - spr[t, 1]
+            dz = zs - spr[t, 2]
+            rr = rsr + spr[t, 3] + extra
+            ok = (sidx[t] > i) if upper else (t != s)
+            # Branch-free: the hit test is unpredictable (~10 % true), so it is added as 0/1
+            # instead of branched on.
+            hit = (dx * dx + dy * dy + dz * dz < rr * rr) & ok
+            p += np.int64(hit)
+        if p > p0:
+            mask |= cells[c, 8]
+    return p, mask
+
+
+@nb.njit(cache=True, inline='always')
+def _fill_row(tree, cells, m, s, upper, mask, p, pend, gbuf):
+    """Fill pass: write the neighbours of sorted slot s found in the runs of cells whose bit
+    is in mask to gbuf[p:pend]; returns the next free slot."""
+    spr = tree.spr
+    sidx = tree.sidx
+    extra = tree.extra
+    i = sidx[s]
+    xs = spr[s, 0]
+    ys = spr[s, 1]
+    zs = spr[s, 2]
+    rsr = spr[s, 3]
+    for c in range(m):
+        # Only the runs that had hits in the count pass are rescanned.
+        if (mask & cells[c, 8]) == 0:
+            continue
+        for t in range(cells[c, 0], cells[c, 1]):
+            dx = xs - spr[t, 0]
+            dy = ys - spr[t, 1]
+            dz = zs - spr[t, 2]
+            # Same expression order as brute_force_pairs and as row j, so the test is
+            # exactly symmetric.
+            rr = rsr + spr[t, 3] + extra
+            j = sidx[t]
+            ok = (j > i) if upper else (t != s)
+            hit = (dx * dx + dy * dy + dz * dz < rr * rr) & ok
+            # Branch-free: a miss only writes the next free slot of the SAME row, which a
+            # later hit overwrites; a full row is never written past its end.
+            if p < pend:
+                gbuf[p] = j
+            p += np.int64(hit)
+    return p
+
+
 @nb.njit(parallel=True, cache=True)
 def _rows(tree, upper, fill, ptr, start, nbr, hmask):
     """Count (fill=False) or write (fill=True) every particle's neighbour row of the Tree.
@@ -309,15 +486,12 @@ def _rows(tree, upper, fill, ptr, start, nbr, hmask):
     """
     spr = tree.spr
     sq = tree.sq
-    skey = tree.skey
     slev = tree.slev
     sidx = tree.sidx
     gstart = tree.gstart
     levs = tree.levs
     lstart = tree.lstart
     lrmax = tree.lrmax
-    dtab = tree.dtab
-    doff = tree.doff
     extra = tree.extra
     scale = tree.scale
     ngroup = gstart.shape[0] - 1
@@ -335,49 +509,15 @@ def _rows(tree, upper, fill, ptr, start, nbr, hmask):
             g1 = gstart[g + 1]
             lx = slev[g0]
             if fill:
-                if g1 - g0 + 1 > gofs.shape[0]:
-                    gofs = np.empty(2 * (g1 - g0) + 1, np.int64)
-                gofs[0] = 0
-                for s in range(g0, g1):
-                    i = sidx[s]
-                    ptr[s] = gofs[s - g0]       # local write position of row s
-                    gofs[s - g0 + 1] = gofs[s - g0] + start[i + 1] - start[i]
-                if gofs[g1 - g0] > gbuf.shape[0]:
-                    gbuf = np.empty(2 * gofs[g1 - g0], np.int64)
+                gbuf, gofs = _group_rows(gbuf, gofs, ptr, start, sidx, g0, g1)
             qx0, qx1, qy0, qy1, qz0, qz1, rg = _group_box(sq, spr, g0, g1)
             for li in range(levs.shape[0]):
                 ly = levs[li]
                 ry = lrmax[ly] + extra
                 rq = _reach_units(rg + ry, scale)
-                ux0 = max(qx0 - rq, 0)
-                ux1 = min(qx1 + rq, _QMAX)
-                uy0 = max(qy0 - rq, 0)
-                uy1 = min(qy1 + rq, _QMAX)
-                uz0 = max(qz0 - rq, 0)
-                uz1 = min(qz1 + rq, _QMAX)
-                # Cells are enumerated at the coarser of the two levels (<= 3 per axis), but a
-                # coarse group searching a finer level refines that while the box still spans
-                # <= _SPAN cells per axis: the prefix runs stay contiguous at any level in
-                # between, and scanning all small particles in 27 big cells would cost many
-                # times their true neighbours.
-                lc = min(lx, ly)
-                while lc < ly:
-                    sh = _BITS - lc - 1
-                    span = max((ux1 >> sh) - (ux0 >> sh),
-                               (uy1 >> sh) - (uy0 >> sh),
-                               (uz1 >> sh) - (uz0 >> sh)) + 1
-                    if span > _SPAN:
-                        break
-                    lc += 1
-                shc = _BITS - lc
-                k = 3 * (ly - lc)       # prefix shift from level-lc cells to level-ly keys
-                ax0 = ux0 >> shc
-                ax1 = ux1 >> shc
-                ay0 = uy0 >> shc
-                ay1 = uy1 >> shc
-                az0 = uz0 >> shc
-                az1 = uz1 >> shc
-                ncell = (ax1 - ax0 + 1) * (ay1 - ay0 + 1) * (az1 - az0 + 1)
+                cbox = _cell_box((qx0, qx1, qy0, qy1, qz0, qz1), rq, lx, ly)
+                ncell = ((cbox[2] - cbox[1] + 1) * (cbox[4] - cbox[3] + 1)
+                         * (cbox[6] - cbox[5] + 1))
                 if ncell > cells.shape[0]:
                     # The level choices bound this by _SPAN**3; stay correct regardless.
                     cells = np.empty((ncell, 9), np.int64)
@@ -388,124 +528,18 @@ def _rows(tree, upper, fill, ptr, start, nbr, hmask):
                         gmask |= hmask[s, li]
                     if gmask == 0:
                         continue
-                seg0 = lstart[ly]
-                seg1 = lstart[ly + 1]
-                base = doff[ly]
-                m = 0
-                nblock = 0
-                # The cells are visited as Morton-aligned blocks (2 cells on x, then 2x2 on
-                # x-y, then 2x2x2) whenever the box allows: such a block is ONE contiguous
-                # key range, so one run replaces up to 8 short runs (fewer look-ups, fewer
-                # pruning tests and fewer mispredicted loop exits; 27 cells -> 14 runs).
-                cz = az0
-                while cz <= az1:
-                    zl = 2 if (cz & 1) == 0 and cz < az1 else 1
-                    cy = ay0
-                    while cy <= ay1:
-                        yl = 2 if (cy & 1) == 0 and cy < ay1 else 1
-                        cx = ax0
-                        while cx <= ax1:
-                            xl = 2 if (cx & 1) == 0 and cx < ax1 else 1
-                            mx = xl
-                            my = yl if mx == 2 else 1
-                            mz = zl if my == 2 else 1
-                            nb_ = mx * my * mz
-                            for oz in range(0, zl, mz):
-                                bz = cz + oz
-                                kz = _spread(bz) << 2
-                                for oy in range(0, yl, my):
-                                    by = cy + oy
-                                    kyz = kz | (_spread(by) << 1)
-                                    for ox in range(0, xl, mx):
-                                        bx = cx + ox
-                                        c = kyz | _spread(bx)
-                                        bit = np.int64(1) << min(nblock, 30)  # >= 30 share
-                                        nblock += 1
-                                        if fill and (gmask & bit) == 0:
-                                            continue
-                                        if base >= 0:
-                                            t0 = dtab[base + (c << k)]
-                                            t1 = dtab[base + ((c + nb_) << k)]
-                                        else:
-                                            t0 = _lower_bound(skey, seg0, seg1, c << k)
-                                            t1 = _lower_bound(skey, t0, seg1, (c + nb_) << k)
-                                        if t0 < t1:
-                                            cells[m, 0] = t0
-                                            cells[m, 1] = t1
-                                            cells[m, 2] = bx << shc
-                                            cells[m, 3] = ((bx + mx) << shc) - 1
-                                            cells[m, 4] = by << shc
-                                            cells[m, 5] = ((by + my) << shc) - 1
-                                            cells[m, 6] = bz << shc
-                                            cells[m, 7] = ((bz + mz) << shc) - 1
-                                            cells[m, 8] = bit
-                                            m += 1
-                            cx += xl
-                        cy += yl
-                    cz += zl
+                m = _runs(tree, cbox, (ly, lstart[ly], lstart[ly + 1]), cells, gmask, fill)
                 if m == 0:
                     continue
                 for s in range(g0, g1):
-                    i = sidx[s]
-                    sx = sq[s, 0]
-                    sy = sq[s, 1]
-                    sz = sq[s, 2]
-                    xs = spr[s, 0]
-                    ys = spr[s, 1]
-                    zs = spr[s, 2]
-                    rsr = spr[s, 3]
-                    rs = _reach_units(rsr + ry, scale)
-                    rs2 = rs * rs
-                    p = ptr[s]
-                    pend = gofs[s - g0 + 1] if fill else 0
-                    mask = hmask[s, li]
-                    for c in range(m):
-                        bit = cells[c, 8]
-                        if fill:
-                            # Only the runs that had hits in the count pass are rescanned.
-                            if (mask & bit) == 0:
-                                continue
-                            for t in range(cells[c, 0], cells[c, 1]):
-                                dx = xs - spr[t, 0]
-                                dy = ys - spr[t, 1]
-                                dz = zs - spr[t, 2]
-                                # Same expression order as brute_force_pairs and as row j,
-                                # so the test is exactly symmetric.
-                                rr = rsr + spr[t, 3] + extra
-                                j = sidx[t]
-                                ok = (j > i) if upper else (t != s)
-                                hit = (dx * dx + dy * dy + dz * dz < rr * rr) & ok
-                                # Branch-free: a miss only writes the next free slot of the
-                                # SAME row, which a later hit overwrites; a full row is
-                                # never written past its end.
-                                if p < pend:
-                                    gbuf[p] = j
-                                p += np.int64(hit)
-                        else:
-                            if cells[c, 1] - cells[c, 0] > _PRUNE_RUN:
-                                # Skip a long run farther than this particle's own reach
-                                # (quantised point-to-box distance, one unit of slack per axis
-                                # for the floor).  Short runs are cheaper to scan than to test.
-                                gx = max(max(cells[c, 2] - sx, sx - cells[c, 3]) - 1, 0)
-                                gy = max(max(cells[c, 4] - sy, sy - cells[c, 5]) - 1, 0)
-                                gz = max(max(cells[c, 6] - sz, sz - cells[c, 7]) - 1, 0)
-                                if gx * gx + gy * gy + gz * gz > rs2:
-                                    continue
-                            p0 = p
-                            for t in range(cells[c, 0], cells[c, 1]):
-                                dx = xs - spr[t, 0]
-                                dy = ys - spr[t, 1]
-                                dz = zs - spr[t, 2]
-                                rr = rsr + spr[t, 3] + extra
-                                ok = (sidx[t] > i) if upper else (t != s)
-                                # Branch-free: the hit test is unpredictable (~10 % true),
-                                # so it is added as 0/1 instead of branched on.
-                                hit = (dx * dx + dy * dy + dz * dz < rr * rr) & ok
-                                p += np.int64(hit)
-                            if p > p0:
-                                mask |= bit
-                    hmask[s, li] = mask
-                    ptr[s] = p
+                    if fill:
+                        ptr[s] = _fill_row(tree, cells, m, s, upper, hmask[s, li], ptr[s],
+                                           gofs[s - g0 + 1], gbuf)
+                    else:
+                        p, mask = _count_row(tree, cells, m, s, ry, upper, ptr[s],
+                                             hmask[s, li])
+                        hmask[s, li] = mask
+                        ptr[s] = p
             if fill:
                 _emit_rows(gbuf, gofs, g0, g1, sidx, start, nbr)
 
