@@ -32,19 +32,28 @@ def still(model: str, depth: float = 0.2, **kw) -> Simulator:
     return Simulator(scene=scene, fluid_depth=depth, tilt_time=1000.0, **SMALL, **kw)
 
 
+REST_SEEDS = (0, 1, 2)  # spawn jitters of the rest test (pbf: its median over these)
+
+
+def settle(model: str, seed: int = 0) -> tuple[Simulator, dict, dict, float]:
+    """Still water after 1 s and after 4 s, and its kinetic energy averaged over 3-4 s [J]."""
+    sim = still(model, seed=seed)
+    n0 = sim.state.n
+    sim.run(1.0)
+    early = sim.metrics()
+    sim.run(2.0)
+    ke = []
+    for _ in range(round(sim.cfg.rate_hz)):
+        sim.step()
+        ke.append(sim.state.kinetic_energy())
+    assert sim.state.n == n0
+    return sim, early, sim.metrics(), float(np.mean(ke))
+
+
 @pytest.fixture(scope='module')
-def settled() -> dict[str, tuple[Simulator, dict, dict]]:
-    """Still water of each model after 1 s and after 4 s (shared by the rest tests)."""
-    out = {}
-    for model in ('pbf', 'clavet'):
-        sim = still(model)
-        n0 = sim.state.n
-        sim.run(1.0)
-        early = sim.metrics()
-        sim.run(3.0)
-        assert sim.state.n == n0
-        out[model] = (sim, early, sim.metrics())
-    return out
+def settled() -> dict[str, tuple[Simulator, dict, dict, float]]:
+    """Still water of each model (seed 0), shared by the rest tests."""
+    return {model: settle(model) for model in ('pbf', 'clavet')}
 
 
 # ------------------------------------------------------------------------------ kernels
@@ -157,14 +166,20 @@ def test_sizing_is_tied_together():
 @pytest.mark.parametrize('model,limit', [('pbf', 0.01), ('clavet', 0.05)])
 def test_water_at_rest(settled, model, limit):
     """Still water: small density error, flat surface, contained, kinetic energy decays."""
-    sim, early, m = settled[model]
+    sim, early, m, ke = settled[model]
     assert m['finite'] and m['contained']
     assert m['density_error_mean'] < limit
     assert m['surface_deviation_m'] < 2 * sim.cfg.radius     # flat within one diameter
     assert m['surface_tilt_deg'] < 3.0
     assert m['kinetic_energy'] < 0.5 * early['kinetic_energy']
-    # the rest energy is tiny next to the water's potential energy scale m g H
-    assert m['kinetic_energy'] < 1e-4 * m['volume_m3'] * 1000 * 9.81 * 0.2
+    # What is left is the method's noise floor, tiny next to the potential energy scale
+    # m g H: the energy averaged over the last second (an instant's value scatters ~2x with
+    # the jitter and the rounding), for pbf the median over three spawn jitters. The limit,
+    # 1.6e-4 m g H (an rms speed of 2.5 cm/s), is 1.5x above that floor with the defaults and
+    # below what pbf keeps without its XSPH smoothing (about 3x the floor).
+    if model == 'pbf':
+        ke = float(np.median([ke] + [settle(model, seed)[3] for seed in REST_SEEDS[1:]]))
+    assert ke < 1.6e-4 * m['volume_m3'] * 1000 * 9.81 * 0.2
     assert m['volume_m3'] == pytest.approx(0.032)
     if model == 'pbf':
         assert m['solver_density_error_mean'] < 0.01
