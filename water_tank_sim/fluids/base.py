@@ -12,7 +12,7 @@
 # density at a lattice edge, +11 % in a corner); a model with wall_union = True (both) takes
 # the union instead, T (1 - prod_k (1 - F_k / T)), in its solver and in its reported density.
 # Positions stay at least r from every wall (hard projection, as for the balls).
-# Pair loops are compiled with fastmath (LLVM may reorder each row's sums: ~1.8x); the code
+# Pair loops are compiled with fastmath but no reassociation (kernels.PAIR_FASTMATH); the code
 # and the order are the same every run, so results stay bit-for-bit reproducible.
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ from .. import cellgrid, octree, walls
 from ..integrate import max_displacement  # noqa: F401  (also used as base.max_displacement)
 from ..integrate import pair_drift_bound
 from . import measures
-from .kernels import (POLY6_NORM, SPIKY_GRAD_NORM, HalfSpace, halfspace_even, halfspace_f,
-                      lattice_offsets, poly6, poly6_np, spiky_grad_over_r)
+from .kernels import (PAIR_FASTMATH, POLY6_NORM, SPIKY_GRAD_NORM, HalfSpace, halfspace_even,
+                      halfspace_f, lattice_offsets, poly6, poly6_np, spiky_grad_over_r)
 
 if TYPE_CHECKING:
     from .context import FluidContext
@@ -129,7 +129,7 @@ def neighbor_rows(pos, n, reach):
     return start, nbr
 
 
-@nb.njit(cache=True, parallel=True, fastmath=True)
+@nb.njit(cache=True, parallel=True, fastmath=PAIR_FASTMATH)
 def sph_density(x, n, mass, rows, wall, h, rho0, union, rho):
     """SPH density with the wall continuum: rho_i = sum_j m_j W_ij + rho0 sum_k F(s_ik).
 
@@ -180,7 +180,7 @@ def sph_density(x, n, mass, rows, wall, h, rho0, union, rho):
         rho[i] = acc
 
 
-@nb.njit(cache=True, parallel=True, fastmath=True)
+@nb.njit(cache=True, parallel=True, fastmath=PAIR_FASTMATH)
 def color_gradient(x, n, mass, rho, rows, wall, h, out):
     """h |grad c_i|: the colour-field gradient (Müller et al. 2003), walls completing it.
 
@@ -292,7 +292,7 @@ def compression_error(rho, n, rho0):
 MORRIS_ETA = 0.1  # eta / h
 
 
-@nb.njit(cache=True, parallel=True, fastmath=True)
+@nb.njit(cache=True, parallel=True, fastmath=PAIR_FASTMATH)
 def viscous_velocities(x, v, n, mass, rho, rows, h, visc, v_out):
     """v_out = v + dt nu lap v (Morris) + c_xsph * XSPH sum, one gather over the rows.
 

@@ -39,6 +39,13 @@ SPIKY_NORM = 15.0 / math.pi                 # times 1 / h^6, with (h - r)^3
 SPIKY_GRAD_NORM = -45.0 / math.pi           # times 1 / h^6, with (h - r)^2: dW/dr
 
 
+# Fastmath flags of the pair passes (pbf.py, base.py): all but `reassoc`. With reassociation
+# LLVM vectorises a row's sums into gathers of x[j] (vgatherqpd), which are slower than the
+# scalar loads on this machine's Xeon (microcoded under the gather-data-sampling mitigation);
+# without it each row is summed in its own order, the same every run (docs/decisions.md,
+# "Water speed (round 2)").
+PAIR_FASTMATH = {'nnan', 'ninf', 'nsz', 'arcp', 'contract', 'afn'}
+
 @nb.njit(cache=True, inline='always')
 def poly6(r2, h2, c6):
     """Poly6 kernel W(r) [1/m^3] from r^2 and h^2; c6 = POLY6_NORM / h^9."""

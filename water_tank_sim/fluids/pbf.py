@@ -79,7 +79,7 @@ from .. import octree
 from ..walls import clamp_inside, project_walls
 from . import base, rows
 from .base import FluidModel, Rows, Viscosity
-from .kernels import (POLY6_NORM, SPIKY_GRAD_NORM, halfspace_even, halfspace_f,
+from .kernels import (PAIR_FASTMATH, POLY6_NORM, SPIKY_GRAD_NORM, halfspace_even, halfspace_f,
                       lattice_offsets, poly6, poly6_np)
 
 if TYPE_CHECKING:
@@ -108,7 +108,7 @@ class SolveParams(NamedTuple):
     scorr_w: float
 
 
-@nb.njit(cache=True, fastmath=True, inline='always')
+@nb.njit(cache=True, fastmath=PAIR_FASTMATH, inline='always')
 def near_wall(w, xi, yi, zi, h):
     """True if a wall's continuum reaches the particle (s + shift < h for some plane): only
     then are the wall terms non-zero."""
@@ -120,7 +120,7 @@ def near_wall(w, xi, yi, zi, h):
     return False
 
 
-@nb.njit(cache=True, fastmath=True, inline='always')
+@nb.njit(cache=True, fastmath=PAIR_FASTMATH, inline='always')
 def wall_gradient(w, xi, yi, zi, h):
     """Gradient [1/m] of the walls' union term T (1 - prod_k (1 - F(s_k) / T)) with respect to
     the particle position: -sum_k A(s_k) n_k prod_{l != k} (1 - F(s_l) / T).
@@ -151,7 +151,7 @@ def wall_gradient(w, xi, yi, zi, h):
     return gx, gy, gz
 
 
-@nb.njit(cache=True, fastmath=True, inline='always')
+@nb.njit(cache=True, fastmath=PAIR_FASTMATH, inline='always')
 def wall_density(w, xi, yi, zi, h):
     """The walls' union T (1 - prod_k (1 - F(s_k) / T)) at the particle (dimensionless: times
     rho0 it is the density the walls add)."""
@@ -163,7 +163,7 @@ def wall_density(w, xi, yi, zi, h):
     return w.total_f * (1.0 - out)
 
 
-@nb.njit(cache=True, parallel=True, fastmath=True)
+@nb.njit(cache=True, parallel=True, fastmath=PAIR_FASTMATH)
 def pbf_lambda(x, n, mass, inv_mass, start, nbr, walls, par, rho, lam):
     """Density, constraint and Lagrange multiplier of every particle, Eq. (1), (2), (8)-(11).
 
@@ -232,7 +232,7 @@ def pbf_lambda(x, n, mass, inv_mass, start, nbr, walls, par, rho, lam):
             lam[i] = 0.0
 
 
-@nb.njit(cache=True, parallel=True, fastmath=True)
+@nb.njit(cache=True, parallel=True, fastmath=PAIR_FASTMATH)
 def pbf_delta(x, n, mass, inv_mass, start, nbr, walls, par, lam, dx_out):
     """Position corrections of Eq. (12)-(14), gathered per particle.
 
