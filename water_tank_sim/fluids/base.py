@@ -47,6 +47,14 @@ NEIGHBOUR_SKIN = 0.0
 # The models' neighbour rows (neighbor_rows, FluidModel.cut_rows) hold int32 indices: half the
 # memory traffic of the octree's int64 rows in every pass that reads them.
 ROW_DTYPE = np.int32
+# The hot pair passes (pbf_lambda, pbf_delta, viscous_velocities) visit their rows in blocks of
+# STRIPE_BLOCK consecutive particles, block b on lane b mod STRIPE_LANES, the lanes split over
+# the threads. Why: in cell order (rows.py) the floor's rows come first, and a particle a wall
+# reaches costs ~2x in pbf_lambda, so a prange's contiguous halves would give one thread most
+# of the walls. Blocks keep a row's neighbours close in memory; every particle is computed the
+# same way whatever the lanes and threads (the results do not depend on them).
+STRIPE_BLOCK = 64
+STRIPE_LANES = 16
 NO_KEEP = np.zeros(1, ROW_DTYPE)  # a pass's recording outputs when it does not record
 NO_STOP = np.zeros(1, np.int64)
 
@@ -315,34 +323,37 @@ def viscous_velocities(x, v, n, mass, rho, rows, h, visc, v_out):
     eta2 = (MORRIS_ETA * h) ** 2
     lap = 2.0 * nu_dt * cg  # times (m_j / rho_j) (h - r)^2 r / (r^2 + eta^2) per pair
     r2_floor = (R_FLOOR * h) ** 2
-    for i in nb.prange(n):
-        xi = x[i, 0]
-        yi = x[i, 1]
-        zi = x[i, 2]
-        vxi = v[i, 0]
-        vyi = v[i, 1]
-        vzi = v[i, 2]
-        ax = 0.0
-        ay = 0.0
-        az = 0.0
-        for p in range(np.uint64(start[i]), np.uint64(start[i + 1])):
-            j = np.uint64(nbr[p])
-            dx = xi - x[j, 0]
-            dy = yi - x[j, 1]
-            dz = zi - x[j, 2]
-            r2 = dx * dx + dy * dy + dz * dz
-            t = max(h2 - r2, 0.0)  # poly6, no branch
-            r = math.sqrt(max(r2, r2_floor))
-            e = max(h - r, 0.0)
-            vol = mass[j] / rho[j]
-            # x_ij . grad W_ij = r dW/dr = cg (h - r)^2 r (< 0): the term smooths v_i - v_j
-            w = vol * (c_xsph * c6 * t * t * t - lap * e * e * r / (r2 + eta2))
-            ax += w * (v[j, 0] - vxi)
-            ay += w * (v[j, 1] - vyi)
-            az += w * (v[j, 2] - vzi)
-        v_out[i, 0] = vxi + ax
-        v_out[i, 1] = vyi + ay
-        v_out[i, 2] = vzi + az
+    nblk = (n + STRIPE_BLOCK - 1) // STRIPE_BLOCK
+    for lane in nb.prange(STRIPE_LANES):  # interleaved blocks: see STRIPE_LANES
+        for b in range(lane, nblk, STRIPE_LANES):
+            for i in range(b * STRIPE_BLOCK, min(n, (b + 1) * STRIPE_BLOCK)):
+                xi = x[i, 0]
+                yi = x[i, 1]
+                zi = x[i, 2]
+                vxi = v[i, 0]
+                vyi = v[i, 1]
+                vzi = v[i, 2]
+                ax = 0.0
+                ay = 0.0
+                az = 0.0
+                for p in range(np.uint64(start[i]), np.uint64(start[i + 1])):
+                    j = np.uint64(nbr[p])
+                    dx = xi - x[j, 0]
+                    dy = yi - x[j, 1]
+                    dz = zi - x[j, 2]
+                    r2 = dx * dx + dy * dy + dz * dz
+                    t = max(h2 - r2, 0.0)  # poly6, no branch
+                    r = math.sqrt(max(r2, r2_floor))
+                    e = max(h - r, 0.0)
+                    vol = mass[j] / rho[j]
+                    # x_ij . grad W_ij = r dW/dr = cg (h - r)^2 r (< 0): the term smooths v_i - v_j
+                    w = vol * (c_xsph * c6 * t * t * t - lap * e * e * r / (r2 + eta2))
+                    ax += w * (v[j, 0] - vxi)
+                    ay += w * (v[j, 1] - vyi)
+                    az += w * (v[j, 2] - vzi)
+                v_out[i, 0] = vxi + ax
+                v_out[i, 1] = vyi + ay
+                v_out[i, 2] = vzi + az
 
 
 def xsph_coefficient(rate: float, dt: float) -> float:

@@ -78,7 +78,7 @@ import numpy as np
 from .. import octree
 from ..walls import clamp_inside, project_walls
 from . import base, rows
-from .base import FluidModel, Rows, Viscosity
+from .base import STRIPE_BLOCK, STRIPE_LANES, FluidModel, Rows, Viscosity
 from .kernels import (PAIR_FASTMATH, POLY6_NORM, SPIKY_GRAD_NORM, halfspace_even, halfspace_f,
                       lattice_offsets, poly6, poly6_np)
 
@@ -183,53 +183,56 @@ def pbf_lambda(x, n, mass, inv_mass, start, nbr, walls, par, rho, lam):
     w0 = poly6(0.0, h2, c6)
     cgr = cg / rho0  # spiky's factor over rho0: one multiplication per pair, no division
     r2_floor = (R_FLOOR * h) ** 2
-    for i in nb.prange(n):
-        xi = x[i, 0]
-        yi = x[i, 1]
-        zi = x[i, 2]
-        acc = mass[i] * w0
-        gx = 0.0
-        gy = 0.0
-        gz = 0.0
-        others = 0.0
-        # no branch: both kernels are clamped to 0 at and beyond h, r is floored at R_FLOOR h
-        # (spiky's gradient is a zero vector at r = 0)
-        for p in range(np.uint64(start[i]), np.uint64(start[i + 1])):
-            j = np.uint64(nbr[p])
-            dx = xi - x[j, 0]
-            dy = yi - x[j, 1]
-            dz = zi - x[j, 2]
-            r2 = dx * dx + dy * dy + dz * dz
-            t = max(h2 - r2, 0.0)
-            acc += mass[j] * (c6 * t * t * t)  # poly6
-            # grad_{x_j} C_i = -(m_j / rho0) grad W_ij, Eq. (8), k = j
-            inv_r = 1.0 / math.sqrt(max(r2, r2_floor))
-            e = max(h - r2 * inv_r, 0.0)
-            f = mass[j] * cgr * e * e * inv_r
-            gx += f * dx
-            gy += f * dy
-            gz += f * dz
-            others += inv_mass[j] * f * f * r2
-        # the walls: the union of their half-spaces, and its gradient (wall_gradient); zero
-        # (skipped) where no wall's continuum reaches
-        if near_wall(walls, xi, yi, zi, h):
-            acc += rho0 * wall_density(walls, xi, yi, zi, h)
-            wx, wy, wz = wall_gradient(walls, xi, yi, zi, h)
-            gx += wx
-            gy += wy
-            gz += wz
-        # normalised: the rest lattice's kernel sum is rho0 (inv_k = 1 / its poly6 sum)
-        acc *= inv_k
-        gx *= inv_k
-        gy *= inv_k
-        gz *= inv_k
-        others *= inv_k * inv_k
-        rho[i] = acc
-        c = acc / rho0 - 1.0
-        if c > 0.0:  # unilateral: a deficit is the free surface's, not resisted
-            lam[i] = -c / (inv_mass[i] * (gx * gx + gy * gy + gz * gz) + others + eps)
-        else:
-            lam[i] = 0.0
+    nblk = (n + STRIPE_BLOCK - 1) // STRIPE_BLOCK
+    for lane in nb.prange(STRIPE_LANES):  # interleaved blocks: see STRIPE_LANES
+        for b in range(lane, nblk, STRIPE_LANES):
+            for i in range(b * STRIPE_BLOCK, min(n, (b + 1) * STRIPE_BLOCK)):
+                xi = x[i, 0]
+                yi = x[i, 1]
+                zi = x[i, 2]
+                acc = mass[i] * w0
+                gx = 0.0
+                gy = 0.0
+                gz = 0.0
+                others = 0.0
+                # no branch: both kernels are clamped to 0 at and beyond h, r is floored at
+                # R_FLOOR h (spiky's gradient is a zero vector at r = 0)
+                for p in range(np.uint64(start[i]), np.uint64(start[i + 1])):
+                    j = np.uint64(nbr[p])
+                    dx = xi - x[j, 0]
+                    dy = yi - x[j, 1]
+                    dz = zi - x[j, 2]
+                    r2 = dx * dx + dy * dy + dz * dz
+                    t = max(h2 - r2, 0.0)
+                    acc += mass[j] * (c6 * t * t * t)  # poly6
+                    # grad_{x_j} C_i = -(m_j / rho0) grad W_ij, Eq. (8), k = j
+                    inv_r = 1.0 / math.sqrt(max(r2, r2_floor))
+                    e = max(h - r2 * inv_r, 0.0)
+                    f = mass[j] * cgr * e * e * inv_r
+                    gx += f * dx
+                    gy += f * dy
+                    gz += f * dz
+                    others += inv_mass[j] * f * f * r2
+                # the walls: the union of their half-spaces, and its gradient (wall_gradient); zero
+                # (skipped) where no wall's continuum reaches
+                if near_wall(walls, xi, yi, zi, h):
+                    acc += rho0 * wall_density(walls, xi, yi, zi, h)
+                    wx, wy, wz = wall_gradient(walls, xi, yi, zi, h)
+                    gx += wx
+                    gy += wy
+                    gz += wz
+                # normalised: the rest lattice's kernel sum is rho0 (inv_k = 1 / its poly6 sum)
+                acc *= inv_k
+                gx *= inv_k
+                gy *= inv_k
+                gz *= inv_k
+                others *= inv_k * inv_k
+                rho[i] = acc
+                c = acc / rho0 - 1.0
+                if c > 0.0:  # unilateral: a deficit is the free surface's, not resisted
+                    lam[i] = -c / (inv_mass[i] * (gx * gx + gy * gy + gz * gz) + others + eps)
+                else:
+                    lam[i] = 0.0
 
 
 @nb.njit(cache=True, parallel=True, fastmath=PAIR_FASTMATH)
@@ -249,42 +252,45 @@ def pbf_delta(x, n, mass, inv_mass, start, nbr, walls, par, lam, dx_out):
     cq = c6 / par.scorr_w  # poly6 / W(Delta q) without a division per pair
     cgr = cg / par.rho0
     r2_floor = (R_FLOOR * h) ** 2
-    for i in nb.prange(n):
-        xi = x[i, 0]
-        yi = x[i, 1]
-        zi = x[i, 2]
-        li = lam[i]
-        wli = inv_mass[i] * li
-        ax = 0.0
-        ay = 0.0
-        az = 0.0
-        for p in range(np.uint64(start[i]), np.uint64(start[i + 1])):
-            j = np.uint64(nbr[p])
-            dx = xi - x[j, 0]
-            dy = yi - x[j, 1]
-            dz = zi - x[j, 2]
-            r2 = dx * dx + dy * dy + dz * dz
-            # no branch: spiky's gradient clamped to 0 at and beyond h, r floored at R_FLOOR h
-            # (a zero vector at r = 0)
-            coef = wli * mass[j] + lam[j]
-            if scorr > 0.0:  # the same for every pair: predicted
-                t = max(h2 - r2, 0.0)
-                q = cq * t * t * t
-                coef -= scorr * q * q * q * q  # Eq. (13), n = 4
-            inv_r = 1.0 / math.sqrt(max(r2, r2_floor))
-            e = max(h - r2 * inv_r, 0.0)
-            f = coef * cgr * e * e * inv_r
-            ax += f * dx
-            ay += f * dy
-            az += f * dz
-        if li != 0.0 and near_wall(walls, xi, yi, zi, h):
-            wx, wy, wz = wall_gradient(walls, xi, yi, zi, h)
-            ax += wli * wx
-            ay += wli * wy
-            az += wli * wz
-        dx_out[i, 0] = ax * par.inv_k
-        dx_out[i, 1] = ay * par.inv_k
-        dx_out[i, 2] = az * par.inv_k
+    nblk = (n + STRIPE_BLOCK - 1) // STRIPE_BLOCK
+    for lane in nb.prange(STRIPE_LANES):  # interleaved blocks: see STRIPE_LANES
+        for b in range(lane, nblk, STRIPE_LANES):
+            for i in range(b * STRIPE_BLOCK, min(n, (b + 1) * STRIPE_BLOCK)):
+                xi = x[i, 0]
+                yi = x[i, 1]
+                zi = x[i, 2]
+                li = lam[i]
+                wli = inv_mass[i] * li
+                ax = 0.0
+                ay = 0.0
+                az = 0.0
+                for p in range(np.uint64(start[i]), np.uint64(start[i + 1])):
+                    j = np.uint64(nbr[p])
+                    dx = xi - x[j, 0]
+                    dy = yi - x[j, 1]
+                    dz = zi - x[j, 2]
+                    r2 = dx * dx + dy * dy + dz * dz
+                    # no branch: spiky's gradient clamped to 0 at and beyond h, r floored at
+                    # R_FLOOR h (a zero vector at r = 0)
+                    coef = wli * mass[j] + lam[j]
+                    if scorr > 0.0:  # the same for every pair: predicted
+                        t = max(h2 - r2, 0.0)
+                        q = cq * t * t * t
+                        coef -= scorr * q * q * q * q  # Eq. (13), n = 4
+                    inv_r = 1.0 / math.sqrt(max(r2, r2_floor))
+                    e = max(h - r2 * inv_r, 0.0)
+                    f = coef * cgr * e * e * inv_r
+                    ax += f * dx
+                    ay += f * dy
+                    az += f * dz
+                if li != 0.0 and near_wall(walls, xi, yi, zi, h):
+                    wx, wy, wz = wall_gradient(walls, xi, yi, zi, h)
+                    ax += wli * wx
+                    ay += wli * wy
+                    az += wli * wz
+                dx_out[i, 0] = ax * par.inv_k
+                dx_out[i, 1] = ay * par.inv_k
+                dx_out[i, 2] = az * par.inv_k
 
 
 @nb.njit(cache=True, parallel=True)
