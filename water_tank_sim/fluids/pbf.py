@@ -108,6 +108,19 @@ class SolveParams(NamedTuple):
     scorr_w: float
 
 
+class LambdaOut(NamedTuple):
+    """What pbf_lambda writes, per particle: rho (cap,) [kg/m^3], lam (cap,) [kg m^2], wall_grad
+    (cap, 3) [1/m] (the walls' gradient, wall_gradient; zero where no wall reaches); per pair:
+    pair_grad (pairs,) [1/m] (spiky's (h - r)^2 / r, before its constant). pbf_delta reads
+    the last three at the same positions, so it needs no square root, division or wall term of
+    its own."""
+
+    rho: np.ndarray
+    lam: np.ndarray
+    wall_grad: np.ndarray
+    pair_grad: np.ndarray
+
+
 @nb.njit(cache=True, fastmath=PAIR_FASTMATH, inline='always')
 def near_wall(w, xi, yi, zi, h):
     """True if a wall's continuum reaches the particle (s + shift < h for some plane): only
@@ -164,15 +177,20 @@ def wall_density(w, xi, yi, zi, h):
 
 
 @nb.njit(cache=True, parallel=True, fastmath=PAIR_FASTMATH)
-def pbf_lambda(x, n, mass, inv_mass, start, nbr, walls, par, rho, lam):
+def pbf_lambda(x, n, mass, inv_mass, start, nbr, walls, par, out):
     """Density, constraint and Lagrange multiplier of every particle, Eq. (1), (2), (8)-(11).
 
     Args:
         x (cap, 3) [m, world]; mass, inv_mass (cap,); start, nbr: CSR rows.
         walls: WallTerms (world planes); par: SolveParams (h, rho0, inv_k: the density is
             normalised so that the lattice the scenes spawn is at rho0; eps).
-        rho (cap,) out [kg/m^3]; lam (cap,) out [kg m^2].
+        out: LambdaOut (rho, lam and the gradients pbf_delta reuses), written.
     """
+    # outputs bound to locals: prange drops stores made through a named tuple's attribute
+    rho = out.rho
+    lam = out.lam
+    wall_grad = out.wall_grad
+    pair_grad = out.pair_grad
     h = par.h
     rho0 = par.rho0
     inv_k = par.inv_k
@@ -208,6 +226,7 @@ def pbf_lambda(x, n, mass, inv_mass, start, nbr, walls, par, rho, lam):
                     # grad_{x_j} C_i = -(m_j / rho0) grad W_ij, Eq. (8), k = j
                     inv_r = 1.0 / math.sqrt(max(r2, r2_floor))
                     e = max(h - r2 * inv_r, 0.0)
+                    pair_grad[p] = e * e * inv_r
                     f = mass[j] * cgr * e * e * inv_r
                     gx += f * dx
                     gy += f * dy
@@ -215,12 +234,18 @@ def pbf_lambda(x, n, mass, inv_mass, start, nbr, walls, par, rho, lam):
                     others += inv_mass[j] * f * f * r2
                 # the walls: the union of their half-spaces, and its gradient (wall_gradient); zero
                 # (skipped) where no wall's continuum reaches
+                wx = 0.0
+                wy = 0.0
+                wz = 0.0
                 if near_wall(walls, xi, yi, zi, h):
                     acc += rho0 * wall_density(walls, xi, yi, zi, h)
                     wx, wy, wz = wall_gradient(walls, xi, yi, zi, h)
                     gx += wx
                     gy += wy
                     gz += wz
+                wall_grad[i, 0] = wx
+                wall_grad[i, 1] = wy
+                wall_grad[i, 2] = wz
                 # normalised: the rest lattice's kernel sum is rho0 (inv_k = 1 / its poly6 sum)
                 acc *= inv_k
                 gx *= inv_k
@@ -236,14 +261,17 @@ def pbf_lambda(x, n, mass, inv_mass, start, nbr, walls, par, rho, lam):
 
 
 @nb.njit(cache=True, parallel=True, fastmath=PAIR_FASTMATH)
-def pbf_delta(x, n, mass, inv_mass, start, nbr, walls, par, lam, dx_out):
+def pbf_delta(x, n, mass, inv_mass, start, nbr, par, lo, dx_out):
     """Position corrections of Eq. (12)-(14), gathered per particle.
 
     Args:
         as pbf_lambda; par.scorr, par.scorr_w: the artificial pressure (Eq. 13).
-        lam (cap,) [kg m^2]: multipliers of pbf_lambda.
+        lo: LambdaOut of pbf_lambda at these very positions (lam, wall_grad, pair_grad).
         dx_out (cap, 3) out [m].
     """
+    lam = lo.lam
+    wall_grad = lo.wall_grad
+    pair_grad = lo.pair_grad
     h = par.h
     scorr = par.scorr
     h2 = h * h
@@ -251,7 +279,6 @@ def pbf_delta(x, n, mass, inv_mass, start, nbr, walls, par, lam, dx_out):
     cg = SPIKY_GRAD_NORM / h ** 6
     cq = c6 / par.scorr_w  # poly6 / W(Delta q) without a division per pair
     cgr = cg / par.rho0
-    r2_floor = (R_FLOOR * h) ** 2
     nblk = (n + STRIPE_BLOCK - 1) // STRIPE_BLOCK
     for lane in nb.prange(STRIPE_LANES):  # interleaved blocks: see STRIPE_LANES
         for b in range(lane, nblk, STRIPE_LANES):
@@ -270,24 +297,19 @@ def pbf_delta(x, n, mass, inv_mass, start, nbr, walls, par, lam, dx_out):
                     dy = yi - x[j, 1]
                     dz = zi - x[j, 2]
                     r2 = dx * dx + dy * dy + dz * dz
-                    # no branch: spiky's gradient clamped to 0 at and beyond h, r floored at
-                    # R_FLOOR h (a zero vector at r = 0)
                     coef = wli * mass[j] + lam[j]
                     if scorr > 0.0:  # the same for every pair: predicted
                         t = max(h2 - r2, 0.0)
                         q = cq * t * t * t
                         coef -= scorr * q * q * q * q  # Eq. (13), n = 4
-                    inv_r = 1.0 / math.sqrt(max(r2, r2_floor))
-                    e = max(h - r2 * inv_r, 0.0)
-                    f = coef * cgr * e * e * inv_r
+                    f = coef * cgr * pair_grad[p]  # spiky's gradient, as pbf_lambda took it
                     ax += f * dx
                     ay += f * dy
                     az += f * dz
-                if li != 0.0 and near_wall(walls, xi, yi, zi, h):
-                    wx, wy, wz = wall_gradient(walls, xi, yi, zi, h)
-                    ax += wli * wx
-                    ay += wli * wy
-                    az += wli * wz
+                if li != 0.0:
+                    ax += wli * wall_grad[i, 0]
+                    ay += wli * wall_grad[i, 1]
+                    az += wli * wall_grad[i, 2]
                 dx_out[i, 0] = ax * par.inv_k
                 dx_out[i, 1] = ay * par.inv_k
                 dx_out[i, 2] = az * par.inv_k
@@ -357,6 +379,8 @@ class PBF(FluidModel):
         self.lam = np.zeros(cap)
         self.lam_sum = np.zeros(cap)
         self.x_old = np.zeros((cap, 3))  # the iterate before (Chebyshev acceleration)
+        self.wall_grad = np.zeros((cap, 3))
+        self.pair_grad = np.zeros(0)  # grown to the rows' length (_lambda_out)
         self.work = rows.working_copies(cap)  # the substep's cell-ordered copies (rows.py)
         # the rest lattice's poly6 sum is kernel_sum rho0 (1.0098 at h = 2 d); the solver's
         # density is divided by it, so that the lattice the scenes spawn is at rest
@@ -384,6 +408,12 @@ class PBF(FluidModel):
         moving, the faster the smaller the substep."""
         return self.relax(first)
 
+    def _lambda_out(self, rho: np.ndarray, pairs: int) -> LambdaOut:
+        """pbf_lambda's outputs into ``rho`` and this model's buffers, for ``pairs`` pairs."""
+        if self.pair_grad.shape[0] < pairs:
+            self.pair_grad = np.empty(pairs + pairs // 4)
+        return LambdaOut(rho, self.lam, self.wall_grad, self.pair_grad)
+
     def params(self, scorr: float = 0.0) -> SolveParams:
         """The solve's constants, with the artificial pressure ``scorr`` [kg m^2]."""
         return SolveParams(float(self.h), float(self.rho0), float(self.inv_k), float(self.eps),
@@ -407,13 +437,13 @@ class PBF(FluidModel):
                 start, nbr = octree.neighbor_csr(st.pos, 0.0, n,
                                                  extra=self.h * (1.0 + RELAX_SKIN))
                 ref = st.pos[:n].copy()
-            pbf_lambda(st.pos, n, st.mass, st.inv_mass, start, nbr, walls, par, self.rho,
-                       self.lam)
+            pbf_lambda(st.pos, n, st.mass, st.inv_mass, start, nbr, walls, par,
+                       self._lambda_out(self.rho, nbr.shape[0]))
             worst = float(self.rho[first:n].max()) / self.rho0 - 1.0
             if passes >= max_iter or worst <= tol:
                 return passes
-            pbf_delta(st.pos, n, st.mass, st.inv_mass, start, nbr, walls, par, self.lam,
-                      self.dx)
+            pbf_delta(st.pos, n, st.mass, st.inv_mass, start, nbr, par,
+                      self._lambda_out(self.rho, nbr.shape[0]), self.dx)
             st.pos[first:n] += self.dx[first:n]
             self.project()
             passes += 1
@@ -451,14 +481,15 @@ class PBF(FluidModel):
             rho_cheb = cfg.pbf_chebyshev
             omega = 1.0
             it = 0
+            lo = self._lambda_out(w.rho, nbr.shape[0])
             for it in range(1, cfg.pbf_iterations + 1):
-                pbf_lambda(w.pos, n, w.mass, w.inv_mass, start, nbr, walls, par, w.rho, self.lam)
+                pbf_lambda(w.pos, n, w.mass, w.inv_mass, start, nbr, walls, par, lo)
                 if cfg.pbf_tolerance > 0.0:
                     mean, _ = base.compression_error(w.rho, n, self.rho0)
                     if mean < cfg.pbf_tolerance:
                         it -= 1
                         break
-                pbf_delta(w.pos, n, w.mass, w.inv_mass, start, nbr, walls, par, self.lam, self.dx)
+                pbf_delta(w.pos, n, w.mass, w.inv_mass, start, nbr, par, lo, self.dx)
                 if rho_cheb > 0.0:
                     if it == 1:
                         self.x_old[:n] = w.pos[:n]
