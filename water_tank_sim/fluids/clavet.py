@@ -62,7 +62,7 @@ import numpy as np
 from .. import octree
 from . import base
 from .base import FluidModel, wall_shift
-from .kernels import HalfSpace, halfspace_even, halfspace_f, lattice_offsets
+from .kernels import PAIR_FASTMATH, HalfSpace, halfspace_even, halfspace_f, lattice_offsets
 
 if TYPE_CHECKING:
     from .context import FluidContext
@@ -131,7 +131,7 @@ class Stiffness(NamedTuple):
 NO_CUT = RowCut(False, 0.0, base.NO_KEEP, base.NO_STOP)
 
 
-@nb.njit(cache=True, parallel=True, fastmath=True)
+@nb.njit(cache=True, parallel=True, fastmath=PAIR_FASTMATH)
 def clavet_viscosity(x, v, n, rows, h, dt, sigma, beta, cut, v_out):
     """Linear and quadratic viscosity impulses (Alg. 5), gathered: v_out = v + sum of halves.
 
@@ -203,13 +203,13 @@ def clavet_viscosity(x, v, n, rows, h, dt, sigma, beta, cut, v_out):
         v_out[i, 2] = vzi + az
 
 
-@nb.njit(cache=True, fastmath=True, inline='always')
+@nb.njit(cache=True, fastmath=PAIR_FASTMATH, inline='always')
 def _wall_distance(normals, offsets, x, i, k, shift):
     return (normals[k, 0] * x[i, 0] + normals[k, 1] * x[i, 1] + normals[k, 2] * x[i, 2]
             - offsets[k] + shift)
 
 
-@nb.njit(cache=True, parallel=True, fastmath=True)
+@nb.njit(cache=True, parallel=True, fastmath=PAIR_FASTMATH)
 def clavet_density(x, n, rows, walls, h, cut, rho, rho_near):
     """Density and near-density (dimensionless kernel sums, Alg. 2) with the wall continuum.
 
@@ -266,7 +266,7 @@ def clavet_density(x, n, rows, walls, h, cut, rho, rho_near):
         rho_near[i] = d3 + t3 * (1.0 - out3)
 
 
-@nb.njit(cache=True, parallel=True, fastmath=True)
+@nb.njit(cache=True, parallel=True, fastmath=PAIR_FASTMATH)
 def clavet_relax(x, n, rows, walls, h, dt, stiff, rho, rho_near, dx_out):
     """Gathered double density relaxation displacements (Alg. 2, Jacobi form) [m].
 

@@ -39,11 +39,12 @@ SPIKY_NORM = 15.0 / math.pi                 # times 1 / h^6, with (h - r)^3
 SPIKY_GRAD_NORM = -45.0 / math.pi           # times 1 / h^6, with (h - r)^2: dW/dr
 
 
-# Fastmath flags of the pair passes (pbf.py, base.py): all but `reassoc`. With reassociation
-# LLVM vectorises a row's sums into gathers of x[j] (vgatherqpd), which are slower than the
-# scalar loads on this machine's Xeon (microcoded under the gather-data-sampling mitigation);
-# without it each row is summed in its own order, the same every run (docs/decisions.md,
-# "Water speed (round 2)").
+# Fastmath flags of the pair passes (pbf.py, base.py, clavet.py): all but `reassoc`. With
+# reassociation LLVM vectorises a row's sums into gathers of x[j] (vgatherqpd), which are
+# slower than the scalar loads on this machine's Xeon (microcoded under the gather-data-
+# sampling mitigation), and a kernel compiled in the process and the same kernel loaded from
+# Numba's cache sum in different orders (test_cache_bits). Without it each row is summed in
+# its own order, the same every run (docs/decisions.md, "Water speed (round 2)").
 PAIR_FASTMATH = {'nnan', 'ninf', 'nsz', 'arcp', 'contract', 'afn'}
 
 @nb.njit(cache=True, inline='always')
