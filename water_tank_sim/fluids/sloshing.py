@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -38,6 +39,7 @@ if TYPE_CHECKING:
 # degrees takes a few ticks; the fit needs the tank at rest).
 SETTLE_AFTER_LEVEL = 0.1
 ZETA_GUESSES = (0.01, 0.05, 0.2, 0.5)  # starting points of the fit (the best residual wins)
+SCATTER_KEYS = ('damping_ratio', 'period_error', 'fit_quality')  # seed_average's spread
 
 
 def first_mode_omega(length: float, depth: float, gravity: float) -> float:
@@ -191,18 +193,27 @@ def analyse(sim: Simulator, t: np.ndarray, com: np.ndarray) -> dict[str, Any]:
 
 
 def sloshing(model: str = 'pbf', radius: float = 0.025, duration: float = 6.0,
-             **overrides: Any) -> dict[str, Any]:
+             seeds: int | Sequence[int] | None = None, **overrides: Any) -> dict[str, Any]:
     """Run the sloshing case and measure its first mode.
 
     Args:
         model: 'pbf' or 'clavet'; radius: particle radius [m] (2 r should divide the tank and
             the depth: the lattice fills whole cells); duration: sim time [s] after the fit
-            window opens; overrides: further configuration keys (substeps, tank_size, ...).
+            window opens; seeds: None for one run at the configuration's seed, else a count
+            n (seeds 0..n-1) or the spawn-jitter seeds to average over (seed_average);
+            overrides: further configuration keys (substeps, tank_size, ...).
 
     Returns:
         analyse()'s measures, plus wall_s (time in Simulator.step(), s), sim_s, steps
-        (substeps run).
+        (substeps run); with seeds, seed_average()'s mean and scatter.
     """
+    if seeds is not None:
+        seeds = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
+        if not seeds:
+            msg = 'sloshing: seeds must name at least one seed'
+            raise ConfigError(msg)
+        return seed_average([sloshing(model, radius, duration, seed=s, **overrides)
+                             for s in seeds], seeds)
     from ..config import make_config
     from ..simulator import Simulator
 
@@ -211,4 +222,32 @@ def sloshing(model: str = 'pbf', radius: float = 0.025, duration: float = 6.0,
     rec = record(sim, total)
     out = analyse(sim, rec['t'], rec['com'])
     out.update(wall_s=rec['wall_s'], sim_s=float(rec['t'][-1]), steps=rec['steps'])
+    return out
+
+
+def seed_average(runs: list[dict[str, Any]], seeds: list[int]) -> dict[str, Any]:
+    """Mean and scatter of sloshing() runs that differ only in the spawn-jitter seed.
+
+    Why: the fit of one run moves by a few hundredths in zeta and a few percent in period
+    under changes that do not touch the physics (the jitter, a rounding), so a change of the
+    method is judged on the mean over seeds against this scatter.
+
+    Returns:
+        every numeric measure of the runs as their mean (wall_s, steps: the sum); for
+        damping_ratio, period_error and fit_quality also <key>_std (sample standard
+        deviation, 0 for one run), <key>_min and <key>_max; seeds; runs (the single results).
+    """
+    out: dict[str, Any] = {}
+    for key, value in runs[0].items():
+        if not isinstance(value, (int, float)):
+            continue
+        vals = np.array([r[key] for r in runs], dtype=np.float64)
+        out[key] = float(vals.sum()) if key in ('wall_s', 'steps') else float(vals.mean())
+        if key in SCATTER_KEYS:
+            out[key + '_std'] = float(vals.std(ddof=1)) if len(vals) > 1 else 0.0
+            out[key + '_min'] = float(vals.min())
+            out[key + '_max'] = float(vals.max())
+    out['particles'] = int(runs[0]['particles'])
+    out['seeds'] = list(seeds)
+    out['runs'] = runs
     return out
