@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from water_tank_sim.errors import ConfigError
 from water_tank_sim.fluids import sloshing
 from water_tank_sim.simulator import Simulator
 
@@ -42,6 +43,29 @@ def test_fit_refuses_a_flat_signal():
     """Nothing to fit: the error says so."""
     with pytest.raises(ValueError, match='varying signal'):
         sloshing.fit_damped_cosine(np.arange(20.0), np.zeros(20), 4.0)
+
+
+def test_seed_average_reports_mean_and_scatter():
+    """Runs that differ in the seed: the mean of each measure, its sample scatter and range."""
+    runs = [{'damping_ratio': z, 'period_error': p, 'fit_quality': 0.9, 'wall_s': 1.0,
+             'steps': 10, 'particles': 1024, 'note': 'x'}
+            for z, p in ((0.10, 0.01), (0.14, 0.03), (0.12, 0.02))]
+    out = sloshing.seed_average(runs, [0, 1, 2])
+    assert out['damping_ratio'] == pytest.approx(0.12)
+    assert out['damping_ratio_std'] == pytest.approx(0.02)
+    assert (out['damping_ratio_min'], out['damping_ratio_max']) == (0.10, 0.14)
+    assert out['period_error_std'] == pytest.approx(0.01)
+    assert out['wall_s'] == 3.0 and out['steps'] == 30 and out['particles'] == 1024
+    assert out['seeds'] == [0, 1, 2] and out['runs'] is runs and 'note' not in out
+
+
+def test_seeds_change_the_spawn_and_must_not_be_empty():
+    """seeds=[] is refused with the reason; two seeds give two different lattices' runs."""
+    with pytest.raises(ConfigError, match='at least one seed'):
+        sloshing.sloshing('pbf', seeds=[])
+    a, b = (Simulator(scene='slosh', radius=0.05, seed=s).state.pos[:400].copy()
+            for s in (0, 1))
+    assert not np.array_equal(a, b)
 
 
 def test_slosh_scene_tilts_about_y_and_levels():
