@@ -112,7 +112,7 @@ SPECS: tuple[ParamSpec, ...] = (
     _spec('viscosity', 1e-6, 'fluids: kinematic viscosity nu [m^2/s] (water: 1e-6), an SPH '
           'Laplacian of the velocity (Morris et al. 1997) between particles; the walls are '
           'free-slip', lo=0.0, hi=1.0, live=True),
-    _spec('pbf_xsph', 3.0, 'pbf: XSPH velocity smoothing, a numerical regularisation on top '
+    _spec('pbf_xsph', 4.5, 'pbf: XSPH velocity smoothing, a numerical regularisation on top '
           'of the viscosity, as a rate [1/s]: a substep dt smooths by 1 - exp(-rate*dt) '
           '(0 = off)', lo=0.0, hi=1000.0, live=True),
     _spec('clavet_sigma', 0.05, 'clavet: linear viscosity impulses sigma as a multiple of '
@@ -131,7 +131,7 @@ SPECS: tuple[ParamSpec, ...] = (
     _spec('pbf_chebyshev', 0.8, 'pbf: spectral radius estimate of the Chebyshev '
           'acceleration of the density iterations (Wang 2015; 0 = plain Jacobi)', lo=0.0,
           hi=0.999, live=True),
-    _spec('pbf_scorr', 0.004, 'pbf: artificial pressure s_corr, as the compression whose '
+    _spec('pbf_scorr', 0.008, 'pbf: artificial pressure s_corr, as the compression whose '
           'multiplier it equals at |r| = 0.2 h, summed over the iterations of a 1/240 s substep '
           '(a force: a substep dt gets (240 dt)^2 of it; 0 = off)', lo=0.0, hi=1.0, live=True),
     _spec('fluid_depth', 0.3, 'tilt: depth of the still water at t = 0 [m, tank frame]',
