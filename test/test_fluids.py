@@ -234,7 +234,9 @@ def test_pbf_still_lattice_stays_still_at_any_substeps():
         # 6-8 mm/s at 16, where any residual correction becomes a speed ~ 1 / dt)
         assert _fastest_after(still('pbf', gravity=0.0, substeps=subs, pbf_scorr=0.0),
                               0.1) < 0.01
-    assert max(speeds.values()) < 0.05, speeds
+    # s_corr pushes the free surface out where no gravity holds it, at a speed that grows
+    # with pbf_scorr: bounded in proportion to it (0.05 m/s at 0.004)
+    assert max(speeds.values()) < 12.5 * config.SPEC_BY_NAME['pbf_scorr'].default, speeds
     assert speeds[16] < 1.5 * speeds[1], speeds  # s_corr is a force: the same at any dt
 
 

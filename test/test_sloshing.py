@@ -89,14 +89,14 @@ def _check(out: dict) -> None:
     assert out['damping_ratio'] < DAMPING_MAX, out
 
 
-@pytest.mark.xfail(strict=True, reason='issue 17: damping fixed in branch water')
+@pytest.mark.xfail(strict=True, reason='issue 17: PBF damps at ~0.17 at 1k (decisions, round 2)')
 def test_pbf_sloshing_period_and_damping():
     """pbf, coarse: first-mode period within 5 % of linear theory, damping ratio below 0.1."""
     _check(sloshing.sloshing('pbf', **COARSE))
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason='issue 17: damping fixed in branch water')
+@pytest.mark.xfail(strict=True, reason='issue 17: clavet damps at ~0.3 at 1k (decisions)')
 def test_clavet_sloshing_period_and_damping():
     """clavet, coarse (slow: ~3x pbf's substeps): period within 5 %, damping below 0.1."""
     _check(sloshing.sloshing('clavet', **COARSE))
