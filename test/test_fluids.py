@@ -657,3 +657,24 @@ def test_neighbor_rows_match_the_octree(threads):
             np.testing.assert_array_equal(nbr, ref_nbr)
     finally:
         numba.set_num_threads(old)
+
+
+def test_pbf_iterates_a_released_deep_column_down_to_max_error():
+    """A dam-break column 60 particles deep (18,648 at r = 5.3 mm), released at once: the
+    fixed 3 iterations leave it compressed (mean > 2 % in its first ticks, its base buckles
+    and sprays); pbf_max_iterations lets a substep go on until the mean is <= pbf_max_error."""
+
+    def first_ticks(**kw):
+        sim = Simulator(scene='dam_break', radius=0.005313, max_particles=30000, **kw)
+        errors, iterations = [], []
+        for _ in range(4):
+            sim.step()
+            errors.append(sim.fluid.last_error[0])
+            iterations.append(sim.fluid.last_iterations)
+        return sim, errors, iterations
+
+    fixed, errors, _ = first_ticks(pbf_max_iterations=3)
+    assert max(errors) > 2 * fixed.cfg.pbf_max_error       # the case needs the extra iterations
+    sim, errors, iterations = first_ticks()
+    assert max(iterations) > sim.cfg.pbf_iterations
+    assert max(errors) <= sim.cfg.pbf_max_error

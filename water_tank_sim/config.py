@@ -126,6 +126,11 @@ SPECS: tuple[ParamSpec, ...] = (
     # Water (fluids/): sizing, solver and water-scene keys.
     _spec('smoothing_ratio', 2.0, 'fluids: smoothing radius h as a multiple of the particle '
           'spacing 2*radius (h = 4 r by default)', lo=1.5, hi=3.0),
+    _spec('pbf_max_iterations', 12, 'pbf: iterations a substep may add after pbf_iterations '
+          'while the mean density error stays above pbf_max_error (a deep column released at '
+          'once needs them; <= pbf_iterations = never)', lo=1, hi=100, live=True),
+    _spec('pbf_max_error', 0.01, 'pbf: mean compression [fraction of rho0] above which a '
+          'substep keeps iterating, up to pbf_max_iterations', lo=0.0, hi=0.5, live=True),
     _spec('pbf_tolerance', 0.0, 'pbf: stop iterating once the mean density error is below '
           'this (0 = always pbf_iterations)', lo=0.0, hi=0.5, live=True),
     _spec('pbf_chebyshev', 0.8, 'pbf: spectral radius estimate of the Chebyshev '
@@ -189,6 +194,8 @@ class Config:
     fluid_cfl: float
     pbf_iterations: int
     smoothing_ratio: float
+    pbf_max_iterations: int
+    pbf_max_error: float
     pbf_tolerance: float
     pbf_chebyshev: float
     pbf_scorr: float

@@ -8,7 +8,8 @@
 #      rows built there, reused by every iteration; steps 3-6 work on those copies, which
 #      are scattered back to the state's rows at the end (published ids keep their order)
 #                                                                         (line 5-7)
-#   3. iterate (cfg.pbf_iterations, or until the mean density error is below cfg.pbf_tolerance):
+#   3. iterate (cfg.pbf_iterations, or until the mean density error is below cfg.pbf_tolerance;
+#      more, up to cfg.pbf_max_iterations, while it stays above cfg.pbf_max_error):
 #        rho_i = (sum_j m_j W_ij + wall) / K                              Eq. (2)
 #        C_i = max(rho_i / rho0 - 1, 0)                                  Eq. (1), unilateral
 #        lambda_i = -C_i / (sum_k w_k |grad_k C_i|^2 + eps)              Eq. (8), (9), (11)
@@ -471,7 +472,7 @@ class PBF(FluidModel):
             omega = 1.0
             it = 0
             lo = self._lambda_out(w.rho, nbr.shape[0])
-            for it in range(1, cfg.pbf_iterations + 1):
+            for it in range(1, max(cfg.pbf_iterations, cfg.pbf_max_iterations) + 1):
                 pbf_lambda(w.pos, n, w.mass, w.inv_mass, start, nbr, walls, par, lo)
                 if cfg.pbf_tolerance > 0.0:
                     mean, _ = base.compression_error(w.rho, n, self.rho0)
@@ -488,6 +489,12 @@ class PBF(FluidModel):
                     base.add_scaled(w.pos, self.dx, n, 1.0)
                 self.lam_sum[:n] += self.lam[:n]
                 project_walls(w.pos, w.radius, n, normals, offsets)
+                # past pbf_iterations only while the density this iteration corrected (an
+                # upper bound of what is left) is still compressed on average
+                if it >= cfg.pbf_iterations:
+                    mean, _ = base.compression_error(w.rho, n, self.rho0)
+                    if mean <= cfg.pbf_max_error:
+                        break
             self.last_iterations = it
         with self.ctx.timer('viscosity'):
             base.velocity_from_positions(w.pos, w.xprev, w.vel, n, dt)
