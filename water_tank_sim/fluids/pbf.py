@@ -471,9 +471,11 @@ class PBF(FluidModel):
             rho_cheb = cfg.pbf_chebyshev
             omega = 1.0
             it = 0
+            err = None
             lo = self._lambda_out(w.rho, nbr.shape[0])
             for it in range(1, max(cfg.pbf_iterations, cfg.pbf_max_iterations) + 1):
                 pbf_lambda(w.pos, n, w.mass, w.inv_mass, start, nbr, walls, par, lo)
+                err = None  # compression of the density this lambda pass computed
                 if cfg.pbf_tolerance > 0.0:
                     mean, _ = base.compression_error(w.rho, n, self.rho0)
                     if mean < cfg.pbf_tolerance:
@@ -492,15 +494,16 @@ class PBF(FluidModel):
                 # past pbf_iterations only while the density this iteration corrected (an
                 # upper bound of what is left) is still compressed on average
                 if it >= cfg.pbf_iterations:
-                    mean, _ = base.compression_error(w.rho, n, self.rho0)
-                    if mean <= cfg.pbf_max_error:
+                    err = base.compression_error(w.rho, n, self.rho0)
+                    if err[0] <= cfg.pbf_max_error:
                         break
             self.last_iterations = it
         with self.ctx.timer('viscosity'):
             base.velocity_from_positions(w.pos, w.xprev, w.vel, n, dt)
             # the density of the last iteration (before its correction): an upper bound of the
             # error left, without one more pass over the rows
-            self.last_error = base.compression_error(w.rho, n, self.rho0)
+            self.last_error = err if err is not None else base.compression_error(
+                w.rho, n, self.rho0)
             # physical viscosity (Morris) and the optional XSPH smoothing, one pass; no wall term:
             # the walls are free-slip
             nu_dt = cfg.viscosity * dt
