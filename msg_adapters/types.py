@@ -5,6 +5,7 @@ import array
 import dataclasses
 import functools
 import gc
+import importlib
 import inspect
 import sys
 from collections import deque
@@ -252,6 +253,14 @@ class MessageTypes:
             return bytes(self.typestore.serialize_cdr(msg, self.typename(msg)))
         from rclpy.serialization import serialize_message
         return serialize_message(msg)
+
+    def message_class(self, msgtype: str) -> Any:
+        """The class of ROS type ``msgtype`` ('pkg/msg/Name') in this backend, also for types
+        that are not attributes of this object (imported by name for rclpy)."""
+        if self.backend == 'rosbags':
+            return self.typestore.types[msgtype]
+        pkg, kind, name = msgtype.split('/')
+        return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
 
     def deserialize(self, data: bytes | memoryview, cls: Any) -> Any:
         """Deserialise CDR bytes into a message of class ``cls`` of this backend.

@@ -9,7 +9,6 @@ module imports no ROS package. Positions are in the world frame, stamps in the c
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
 from typing import Any, NamedTuple, Protocol
 
@@ -39,14 +38,6 @@ class Status(NamedTuple):
     message: str
 
 
-def message_class(types: ma.MessageTypes, msgtype: str) -> Any:
-    """The class of ROS type `msgtype` ('pkg/msg/Name') in the backend of `types`."""
-    if types.typestore is not None:
-        return types.typestore.types[msgtype]
-    pkg, _, name = msgtype.split('/')
-    return getattr(importlib.import_module(f'{pkg}.msg'), name)
-
-
 class TickPublisher:
     """Builds a tick's outputs for a sink; remembers the tank pose last sent (latched markers).
 
@@ -58,10 +49,10 @@ class TickPublisher:
     def __init__(self, types: ma.MessageTypes, hardware_id: str) -> None:
         self.types = types
         self.hardware_id = hardware_id
-        self._clock = message_class(types, 'rosgraph_msgs/msg/Clock')
-        self._array = message_class(types, 'diagnostic_msgs/msg/DiagnosticArray')
-        self._status = message_class(types, 'diagnostic_msgs/msg/DiagnosticStatus')
-        self._value = message_class(types, 'diagnostic_msgs/msg/KeyValue')
+        self._clock = types.message_class('rosgraph_msgs/msg/Clock')
+        self._array = types.message_class('diagnostic_msgs/msg/DiagnosticArray')
+        self._status = types.message_class('diagnostic_msgs/msg/DiagnosticStatus')
+        self._value = types.message_class('diagnostic_msgs/msg/KeyValue')
         self._last_pose: tuple[tuple[float, ...], tuple[float, ...]] | None = None
 
     def header(self, frame_id: str, stamp: Any) -> Any:
@@ -125,4 +116,4 @@ class TickPublisher:
         return True
 
 
-__all__ = ['LEVELS', 'STATUS_NAME', 'Sink', 'Status', 'TickPublisher', 'message_class']
+__all__ = ['LEVELS', 'STATUS_NAME', 'Sink', 'Status', 'TickPublisher']

@@ -9,11 +9,12 @@
 
 from __future__ import annotations
 
-import importlib
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
+
+import msg_adapters as ma
 
 from .errors import BagError
 from .info import open_bag
@@ -26,9 +27,8 @@ def message_class(msgtype: str) -> Any:
     Raises:
         BagError: the message package is not installed.
     """
-    pkg, kind, name = msgtype.split('/')
     try:
-        return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+        return ma.rclpy_types().message_class(msgtype)
     except (ImportError, AttributeError):
         msg = f'message type {msgtype} is not installed here; cannot replay it'
         raise BagError(msg) from None
