@@ -382,181 +382,215 @@ def divergence_rhs(faces, grid, phi, target, rhs):
                     rhs[i, j, k] = 0.0
 
 
+class Cells(NamedTuple):
+    """The fluid cells (phi < 0) numbered in (i, j, k) order, the pressure unknowns: index
+    (nx, ny, nz) int64 a cell's number or -1; ijk (cells, 3) int64 a number's cell; nbr (cells,
+    6) int64 the numbers of its -x, +x, -y, +y, -z, +z neighbours (-1: wall or air)."""
+
+    index: np.ndarray
+    ijk: np.ndarray
+    nbr: np.ndarray
+
+
 @nb.njit(cache=True)
-def build_matrix(phi, grid, mat):
-    """The 7-point matrix of -lap on fluid cells: mat[..., 0] diagonal, mat[..., 1..3] the
-    coupling to the +x, +y, +z neighbour (negative, 0 unless both are fluid). Walls: no term
-    (Neumann); air: the ghost-fluid term 1 / (h^2 theta) on the diagonal."""
+def number_cells(phi, cells):
+    """Fill ``cells`` (Cells) from phi; returns the number of fluid cells m."""
+    index = cells.index
+    ijk = cells.ijk
+    nbr = cells.nbr
+    nx, ny, nz = phi.shape
+    m = 0
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if phi[i, j, k] < 0.0:
+                    index[i, j, k] = m
+                    ijk[m, 0] = i
+                    ijk[m, 1] = j
+                    ijk[m, 2] = k
+                    m += 1
+                else:
+                    index[i, j, k] = -1
+    for c in range(m):
+        i = ijk[c, 0]
+        j = ijk[c, 1]
+        k = ijk[c, 2]
+        nbr[c, 0] = index[i - 1, j, k] if i > 0 else -1
+        nbr[c, 1] = index[i + 1, j, k] if i + 1 < nx else -1
+        nbr[c, 2] = index[i, j - 1, k] if j > 0 else -1
+        nbr[c, 3] = index[i, j + 1, k] if j + 1 < ny else -1
+        nbr[c, 4] = index[i, j, k - 1] if k > 0 else -1
+        nbr[c, 5] = index[i, j, k + 1] if k + 1 < nz else -1
+    return m
+
+
+@nb.njit(cache=True)
+def build_matrix(phi, grid, cells, m, diag, off):
+    """The 7-point matrix of -lap on the m fluid cells: diag (m,), off (m, 3) the coupling to
+    the +x, +y, +z neighbour (negative, 0 unless it is fluid). Walls: no term (Neumann); air:
+    the ghost-fluid term 1 / (h^2 theta) on the diagonal."""
     h = grid.h
     nx, ny, nz = phi.shape
-    mat[:] = 0.0
+    ijk = cells.ijk
     inv = (1.0 / (h[0] * h[0]), 1.0 / (h[1] * h[1]), 1.0 / (h[2] * h[2]))
-    for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
-                pc = phi[i, j, k]
-                if pc >= 0.0:
-                    continue
-                for a in range(3):
-                    for sgn in (-1, 1):
-                        ii = i + (sgn if a == 0 else 0)
-                        jj = j + (sgn if a == 1 else 0)
-                        kk = k + (sgn if a == 2 else 0)
-                        if ii < 0 or jj < 0 or kk < 0 or ii >= nx or jj >= ny or kk >= nz:
-                            continue  # a wall: Neumann
-                        pn = phi[ii, jj, kk]
-                        if pn < 0.0:
-                            mat[i, j, k, 0] += inv[a]
-                            if sgn > 0:
-                                mat[i, j, k, 1 + a] = -inv[a]
-                        else:
-                            mat[i, j, k, 0] += inv[a] / _theta(pc, pn)
+    for c in range(m):
+        i = ijk[c, 0]
+        j = ijk[c, 1]
+        k = ijk[c, 2]
+        pc = phi[i, j, k]
+        d = 0.0
+        for a in range(3):
+            off[c, a] = 0.0
+            for sgn in (-1, 1):
+                ii = i + (sgn if a == 0 else 0)
+                jj = j + (sgn if a == 1 else 0)
+                kk = k + (sgn if a == 2 else 0)
+                if ii < 0 or jj < 0 or kk < 0 or ii >= nx or jj >= ny or kk >= nz:
+                    continue  # a wall: Neumann
+                pn = phi[ii, jj, kk]
+                if pn < 0.0:
+                    d += inv[a]
+                    if sgn > 0:
+                        off[c, a] = -inv[a]
+                else:
+                    d += inv[a] / _theta(pc, pn)
+        diag[c] = d
 
 
 @nb.njit(cache=True)
-def _apply(mat, x, out):
-    """out = A x (A from build_matrix, symmetric)."""
-    nx, ny, nz = x.shape
-    for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
-                acc = mat[i, j, k, 0] * x[i, j, k]
-                if i + 1 < nx:
-                    acc += mat[i, j, k, 1] * x[i + 1, j, k]
-                if i > 0:
-                    acc += mat[i - 1, j, k, 1] * x[i - 1, j, k]
-                if j + 1 < ny:
-                    acc += mat[i, j, k, 2] * x[i, j + 1, k]
-                if j > 0:
-                    acc += mat[i, j - 1, k, 2] * x[i, j - 1, k]
-                if k + 1 < nz:
-                    acc += mat[i, j, k, 3] * x[i, j, k + 1]
-                if k > 0:
-                    acc += mat[i, j, k - 1, 3] * x[i, j, k - 1]
-                out[i, j, k] = acc
+def _apply(diag, off, nbr, m, x, out):
+    """out = A x on the m unknowns (A from build_matrix, symmetric)."""
+    for c in range(m):
+        acc = diag[c] * x[c]
+        for a in range(3):
+            up = nbr[c, 2 * a + 1]
+            if up >= 0:
+                acc += off[c, a] * x[up]
+            dn = nbr[c, 2 * a]
+            if dn >= 0:
+                acc += off[dn, a] * x[dn]
+        out[c] = acc
 
 
 @nb.njit(cache=True)
-def mic_precon(mat, precon):
-    """MIC(0) preconditioner's inverse diagonal (Bridson, Fig. 5.7), 0 off the fluid."""
-    nx, ny, nz = precon.shape
-    precon[:] = 0.0
-    for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
-                d = mat[i, j, k, 0]
-                if d == 0.0:
-                    continue
-                e = d
-                if i > 0:
-                    a = mat[i - 1, j, k, 1] * precon[i - 1, j, k]
-                    e -= a * a + MIC_TUNING * a * (mat[i - 1, j, k, 2] + mat[i - 1, j, k, 3]) \
-                        * precon[i - 1, j, k]
-                if j > 0:
-                    a = mat[i, j - 1, k, 2] * precon[i, j - 1, k]
-                    e -= a * a + MIC_TUNING * a * (mat[i, j - 1, k, 1] + mat[i, j - 1, k, 3]) \
-                        * precon[i, j - 1, k]
-                if k > 0:
-                    a = mat[i, j, k - 1, 3] * precon[i, j, k - 1]
-                    e -= a * a + MIC_TUNING * a * (mat[i, j, k - 1, 1] + mat[i, j, k - 1, 2]) \
-                        * precon[i, j, k - 1]
-                if e < MIC_SAFETY * d:
-                    e = d
-                precon[i, j, k] = 1.0 / math.sqrt(e)
+def mic_precon(diag, off, nbr, m, precon):
+    """MIC(0) preconditioner's inverse diagonal (Bridson, Fig. 5.7)."""
+    for c in range(m):
+        d = diag[c]
+        if d == 0.0:
+            precon[c] = 0.0
+            continue
+        e = d
+        for a in range(3):
+            dn = nbr[c, 2 * a]
+            if dn >= 0:
+                t = off[dn, a] * precon[dn]
+                e -= t * t + MIC_TUNING * t * (off[dn, (a + 1) % 3] + off[dn, (a + 2) % 3]) \
+                    * precon[dn]
+        if e < MIC_SAFETY * d:
+            e = d
+        precon[c] = 1.0 / math.sqrt(e)
 
 
 @nb.njit(cache=True)
-def _precondition(mat, precon, r, tmp, z):
+def _precondition(diag, off, nbr, m, precon, r, tmp, z):
     """z = M^-1 r with the MIC(0) factor (forward then backward substitution)."""
-    nx, ny, nz = r.shape
-    for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
-                if mat[i, j, k, 0] == 0.0:
-                    tmp[i, j, k] = 0.0
-                    continue
-                t = r[i, j, k]
-                if i > 0:
-                    t -= mat[i - 1, j, k, 1] * precon[i - 1, j, k] * tmp[i - 1, j, k]
-                if j > 0:
-                    t -= mat[i, j - 1, k, 2] * precon[i, j - 1, k] * tmp[i, j - 1, k]
-                if k > 0:
-                    t -= mat[i, j, k - 1, 3] * precon[i, j, k - 1] * tmp[i, j, k - 1]
-                tmp[i, j, k] = t * precon[i, j, k]
-    for i in range(nx - 1, -1, -1):
-        for j in range(ny - 1, -1, -1):
-            for k in range(nz - 1, -1, -1):
-                if mat[i, j, k, 0] == 0.0:
-                    z[i, j, k] = 0.0
-                    continue
-                t = tmp[i, j, k]
-                pc = precon[i, j, k]
-                if i + 1 < nx:
-                    t -= mat[i, j, k, 1] * pc * z[i + 1, j, k]
-                if j + 1 < ny:
-                    t -= mat[i, j, k, 2] * pc * z[i, j + 1, k]
-                if k + 1 < nz:
-                    t -= mat[i, j, k, 3] * pc * z[i, j, k + 1]
-                z[i, j, k] = t * pc
+    for c in range(m):
+        if diag[c] == 0.0:
+            tmp[c] = 0.0
+            continue
+        t = r[c]
+        for a in range(3):
+            dn = nbr[c, 2 * a]
+            if dn >= 0:
+                t -= off[dn, a] * precon[dn] * tmp[dn]
+        tmp[c] = t * precon[c]
+    for c in range(m - 1, -1, -1):
+        if diag[c] == 0.0:
+            z[c] = 0.0
+            continue
+        t = tmp[c]
+        pc = precon[c]
+        for a in range(3):
+            up = nbr[c, 2 * a + 1]
+            if up >= 0:
+                t -= off[c, a] * pc * z[up]
+        z[c] = t * pc
 
 
 @nb.njit(cache=True)
-def _dot(a, b):
-    fa = a.ravel()
-    fb = b.ravel()
+def _dot(a, b, m):
     acc = 0.0
-    for i in range(fa.shape[0]):
-        acc += fa[i] * fb[i]
+    for i in range(m):
+        acc += a[i] * b[i]
     return acc
 
 
 @nb.njit(cache=True)
-def _absmax(a):
-    fa = a.ravel()
+def _absmax(a, m):
     out = 0.0
-    for i in range(fa.shape[0]):
-        out = max(out, abs(fa[i]))
+    for i in range(m):
+        out = max(out, abs(a[i]))
     return out
 
 
 @nb.njit(cache=True)
-def pcg(mat, rhs, q):
-    """Solve A q = rhs by MIC(0)-preconditioned conjugate gradients (Bridson, Fig. 5.4),
-    serial (fixed order: deterministic). Returns the iterations used."""
-    q[:] = 0.0
-    r = rhs.copy()
-    scale = _absmax(r)
+def pcg(diag, off, nbr, m, rhs, q, work):
+    """Solve A q = rhs on the m unknowns by MIC(0)-preconditioned conjugate gradients
+    (Bridson, Fig. 5.4), serial (fixed order: deterministic); work (5, cells) scratch.
+    Returns the iterations used."""
+    r = work[0]
+    precon = work[1]
+    tmp = work[2]
+    z = work[3]
+    s = work[4]
+    for c in range(m):
+        q[c] = 0.0
+        r[c] = rhs[c]
+    scale = _absmax(r, m)
     if scale == 0.0:
         return 0
-    precon = np.empty_like(rhs)
-    tmp = np.empty_like(rhs)
-    z = np.empty_like(rhs)
-    mic_precon(mat, precon)
-    _precondition(mat, precon, r, tmp, z)
-    s = z.copy()
-    sigma = _dot(z, r)
-    fq = q.ravel()
-    fr = r.ravel()
-    fs = s.ravel()
-    fz = z.ravel()
+    mic_precon(diag, off, nbr, m, precon)
+    _precondition(diag, off, nbr, m, precon, r, tmp, z)
+    for c in range(m):
+        s[c] = z[c]
+    sigma = _dot(z, r, m)
     for it in range(1, PCG_MAX_ITER + 1):
-        _apply(mat, s, z)
-        denom = _dot(z, s)
+        _apply(diag, off, nbr, m, s, z)
+        denom = _dot(z, s, m)
         if denom == 0.0:
             return it
         alpha = sigma / denom
-        for c in range(fq.shape[0]):
-            fq[c] += alpha * fs[c]
-            fr[c] -= alpha * fz[c]
-        if _absmax(r) <= PCG_TOL * scale:
+        for c in range(m):
+            q[c] += alpha * s[c]
+            r[c] -= alpha * z[c]
+        if _absmax(r, m) <= PCG_TOL * scale:
             return it
-        _precondition(mat, precon, r, tmp, z)
-        sigma_new = _dot(z, r)
+        _precondition(diag, off, nbr, m, precon, r, tmp, z)
+        sigma_new = _dot(z, r, m)
         beta = sigma_new / sigma
-        for c in range(fs.shape[0]):
-            fs[c] = fz[c] + beta * fs[c]
+        for c in range(m):
+            s[c] = z[c] + beta * s[c]
         sigma = sigma_new
     return PCG_MAX_ITER
+
+
+@nb.njit(cache=True)
+def solve_pressure(phi, grid, cells, rhs, q, diag, off, work):
+    """q on the grid [m^2/s] from -lap q = rhs on the fluid cells (0 elsewhere): numbers the
+    cells, builds the matrix and runs pcg on the unknowns. Returns (iterations, fluid cells)."""
+    m = number_cells(phi, cells)
+    build_matrix(phi, grid, cells, m, diag, off)
+    ijk = cells.ijk
+    b = work[5]
+    x = work[6]
+    for c in range(m):
+        b[c] = rhs[ijk[c, 0], ijk[c, 1], ijk[c, 2]]
+    its = pcg(diag, off, cells.nbr, m, b, x, work)
+    q[:] = 0.0
+    for c in range(m):
+        q[ijk[c, 0], ijk[c, 1], ijk[c, 2]] = x[c]
+    return its, m
 
 
 @nb.njit(cache=True)
@@ -795,7 +829,12 @@ class FLIP(FluidModel):
         self.target = np.zeros((nx, ny, nz))
         self.rhs = np.zeros((nx, ny, nz))
         self.q = np.zeros((nx, ny, nz))
-        self.mat = np.zeros((nx, ny, nz, 4))
+        total = nx * ny * nz
+        self.cells = Cells(np.full((nx, ny, nz), -1, np.int64), np.zeros((total, 3), np.int64),
+                           np.zeros((total, 6), np.int64))
+        self.diag = np.zeros(total)
+        self.off = np.zeros((total, 3))
+        self.work = np.zeros((7, total))
         # the trilinear weight a cell centre gets from water at rest: particles per cell
         self.rest_weight = float(np.prod(self.grid.h)) / self.spacing ** 3
         self.last_pcg_iterations = 0
@@ -845,12 +884,10 @@ class FLIP(FluidModel):
             dens = self.dens
             density_level_set(self.weights, self.rest_weight, float(grid.h.min()), dens,
                               self.phi)
-            fluid = self.phi < 0.0
-            self.fluid_cells = int(fluid.sum())
             drift_target(self.phi, dens, cfg.flip_drift / dt, self.target)
             divergence_rhs(self.faces, grid, self.phi, self.target, self.rhs)
-            build_matrix(self.phi, grid, self.mat)
-            self.last_pcg_iterations = pcg(self.mat, self.rhs, self.q)
+            self.last_pcg_iterations, self.fluid_cells = solve_pressure(
+                self.phi, grid, self.cells, self.rhs, self.q, self.diag, self.off, self.work)
             subtract_gradient(self.faces, grid, self.phi, self.q, self.valid)
             for a in range(3):
                 extrapolate(self.faces[a], self.valid[a], EXTRAPOLATE_LAYERS, self.scratch[a])
@@ -866,7 +903,7 @@ class FLIP(FluidModel):
             to_world(self.p, self.u, n, rot, origin, st.pos, st.vel)
             rotate_affine(self.cmat, n, np.ascontiguousarray(rot.T))  # back to world axes
             clamp_inside(st.pos, st.vel, st.radius, n, tk.walls(), 8, NO_CLEAR, math.inf)
-        fl = dens[fluid]
+        fl = dens[self.phi < 0.0]
         self.last_error = ((float(np.maximum(fl - 1.0, 0.0).mean()),
                             float(np.maximum(fl - 1.0, 0.0).max())) if fl.size else (0.0, 0.0))
 
