@@ -1,12 +1,14 @@
-"""Cost of a PBF tick, side by side: this tree against git revisions, interleaved in one run.
+"""Cost of a water tick, side by side: this tree against git revisions, interleaved in one run.
 
-`python -m water_tank_sim.benchmarks.pbf_cost [--rev REV ...] [--radius R] [--rounds K]`
+`python -m benchmarks.pbf_cost [--rev REV ...] [--radius R] [--rounds K] [--model M]`
 exports each REV (`git archive`) to a temporary directory, then alternates subprocesses of
 this tree and of every REV (round-robin, K rounds), each running the tilt scene with its
 water still and then sloshing, and the dam break after its release, at 60 Hz. Each prints
 the CPU time (process_time, all threads: insensitive to other processes taking the cores,
 which wall time is not) and the wall time of a tick, and the stage split; the table gives
 the ratios to the first REV, from the best round of each. Threads: --threads (default 2).
+--model picks the fluid model's scenes (pbf: tilt and dam_break; flip: tilt_flip and
+dam_break_flip).
 
 `--kernels REV` compares the pair passes instead, in one process: REV's fluids/pbf.py and
 fluids/base.py are loaded beside this tree's (as water_tank_sim.fluids._ref_pbf / _ref_base),
@@ -32,7 +34,11 @@ STATES = ('still', 'sloshing', 'dam_break')
 DAM_N = 20_000  # particles asked of benchmarks.perf._scaled_sim for the dam break
 
 
-def measure(radius: float, ticks: int, threads: int) -> dict:
+def _scene(base: str, model: str) -> str:
+    return base if model == 'pbf' else f'{base}_{model}'
+
+
+def measure(radius: float, ticks: int, threads: int, model: str = 'pbf') -> dict:
     """Ticks of the tilt scene at ``radius`` [m] (still, then sloshing) and of the dam break
     (DAM_N): per-tick CPU and wall seconds (medians) and the stage split [s per tick] of the
     measured ticks."""
@@ -41,7 +47,7 @@ def measure(radius: float, ticks: int, threads: int) -> dict:
     from water_tank_sim.config import make_config
     from water_tank_sim.simulator import Simulator
 
-    sim = Simulator(make_config({'scene': 'tilt', 'radius': radius, 'max_particles': 400_000,
+    sim = Simulator(make_config({'scene': _scene('tilt', model), 'radius': radius, 'max_particles': 400_000,
                                  'tilt_time': 0.3}))
     sim.threads = threads
     out: dict = {'n': int(sim.state.n)}
@@ -49,7 +55,7 @@ def measure(radius: float, ticks: int, threads: int) -> dict:
     # release (benchmarks.peers.T0)
     from benchmarks.perf import _scaled_sim
 
-    dam = _scaled_sim('dam_break', DAM_N)
+    dam = _scaled_sim(_scene('dam_break', model), DAM_N)
     dam.threads = threads
     for state, until in (('still', 0.1), ('sloshing', 0.9), ('dam_break', 0.05)):
         if state == 'dam_break':
@@ -81,11 +87,11 @@ def _export(rev: str, into: Path) -> Path:
     return dest
 
 
-def _run(tree: Path, radius: float, ticks: int, threads: int) -> dict:
+def _run(tree: Path, radius: float, ticks: int, threads: int, model: str) -> dict:
     # this file, run with the tree's package first on the path (a revision may predate it)
     env = {**os.environ, 'PYTHONPATH': str(tree)}
     res = subprocess.run([sys.executable, __file__, '--measure', str(radius), str(ticks),
-                          str(threads)], cwd=str(tree), env=env, check=True,
+                          str(threads), model], cwd=str(tree), env=env, check=True,
                          capture_output=True, text=True)
     return json.loads(res.stdout.strip().splitlines()[-1])
 
@@ -227,7 +233,7 @@ def kernels_side_by_side(rev: str, rounds: int, ticks: int, threads: int) -> Non
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ['--measure']:
-        print(json.dumps(measure(float(argv[1]), int(argv[2]), int(argv[3]))))
+        print(json.dumps(measure(float(argv[1]), int(argv[2]), int(argv[3]), argv[4])))
         return 0
     p = argparse.ArgumentParser(prog='pbf_cost', description=__doc__)
     p.add_argument('--rev', action='append', default=[], help='git revision to compare')
@@ -235,6 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--ticks', type=int, default=6)
     p.add_argument('--rounds', type=int, default=2)
     p.add_argument('--threads', type=int, default=2)
+    p.add_argument('--model', default='pbf', choices=('pbf', 'flip'))
     p.add_argument('--kernels', metavar='REV', help='pair passes of REV against this tree, '
                    'in one process')
     a = p.parse_args(argv)
@@ -246,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         best: dict[str, dict] = {}
         for _ in range(a.rounds):
             for name, tree in trees:
-                r = _run(tree, a.radius, a.ticks, a.threads)
+                r = _run(tree, a.radius, a.ticks, a.threads, a.model)
                 for state in STATES:
                     key = f'{name}|{state}'
                     if key not in best or r[state]['cpu_s'] < best[key]['cpu_s']:

@@ -126,7 +126,8 @@ class Simulator:
         self._contact_state = _ContactArrays(self.cfg.max_particles, len(self.tank.offsets))
         self.substep_passes: list[Callable[[float], None]] = self._assemble()
         self.check_stable(self.cfg)
-        self.threads: int | None = None  # Numba threads; None: 1 below PARALLEL_MIN, else all
+        # Numba threads; None: 1 below PARALLEL_MIN (a fluid's parallel_min), else all
+        self.threads: int | None = None
         self.last_drive = DriveStatus()
         self.last_substeps = self.cfg.substeps
         self._reset_run()
@@ -266,7 +267,8 @@ class Simulator:
     def step(self) -> None:
         """Advance one tick (1 / rate_hz seconds) in substeps; dt never comes from the clock."""
         cfg = self.cfg
-        threads = self.threads or (1 if self.state.n < PARALLEL_MIN
+        least = PARALLEL_MIN if self.fluid is None else self.fluid.parallel_min
+        threads = self.threads or (1 if self.state.n < least
                                    else numba.config.NUMBA_NUM_THREADS)
         if numba.get_num_threads() != threads:
             numba.set_num_threads(threads)

@@ -402,6 +402,9 @@ class FluidModel:
     """
 
     name = 'fluid'
+    # a fluid's substep costs ~1-5 us a particle: from a few thousand particles on, the second
+    # thread pays for its hand-offs (simulator.PARALLEL_MIN is the balls' threshold)
+    parallel_min = 3000
     wall_union = False  # the walls' density term: the union of their half-spaces (else the sum)
 
     def __init__(self, ctx: FluidContext) -> None:
