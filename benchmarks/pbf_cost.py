@@ -47,8 +47,8 @@ def measure(radius: float, ticks: int, threads: int, model: str = 'pbf') -> dict
     from water_tank_sim.config import make_config
     from water_tank_sim.simulator import Simulator
 
-    sim = Simulator(make_config({'scene': _scene('tilt', model), 'radius': radius, 'max_particles': 400_000,
-                                 'tilt_time': 0.3}))
+    sim = Simulator(make_config({'scene': _scene('tilt', model), 'radius': radius,
+                                 'max_particles': 400_000, 'tilt_time': 0.3}))
     sim.threads = threads
     out: dict = {'n': int(sim.state.n)}
     # the dam break scaled as benchmarks.perf's water rows (20,000 asked: ~18.6k), after its
@@ -78,9 +78,15 @@ def measure(radius: float, ticks: int, threads: int, model: str = 'pbf') -> dict
 
 
 def _export(rev: str, into: Path) -> Path:
-    """The tree of git revision ``rev`` in a fresh directory under ``into``."""
-    dest = into / rev.replace('/', '_')
-    dest.mkdir()
+    """The tree of git revision ``rev`` in ``into``/<commit>, exported once and kept: Numba's
+    cache keys on the source's path, so a kept tree loads its kernels instead of compiling
+    them again (minutes for some models)."""
+    sha = subprocess.run(['git', '-C', str(ROOT), 'rev-parse', rev], check=True,
+                         capture_output=True, text=True).stdout.strip()
+    dest = into / sha
+    if dest.exists():
+        return dest
+    dest.mkdir(parents=True)
     arc = subprocess.run(['git', '-C', str(ROOT), 'archive', rev], check=True,
                          capture_output=True).stdout
     subprocess.run(['tar', '-x', '-C', str(dest)], input=arc, check=True)
@@ -248,17 +254,17 @@ def main(argv: list[str] | None = None) -> int:
     if a.kernels:
         kernels_side_by_side(a.kernels, a.rounds, a.ticks, a.threads)
         return 0
-    with tempfile.TemporaryDirectory() as tmp:
-        trees = [(rev, _export(rev, Path(tmp))) for rev in a.rev] + [('this tree', ROOT)]
-        best: dict[str, dict] = {}
-        for _ in range(a.rounds):
-            for name, tree in trees:
-                r = _run(tree, a.radius, a.ticks, a.threads, a.model)
-                for state in STATES:
-                    key = f'{name}|{state}'
-                    if key not in best or r[state]['cpu_s'] < best[key]['cpu_s']:
-                        best[key] = {**r[state], 'n': r['n_dam' if state == 'dam_break'
-                                                          else 'n']}
+    keep = Path(tempfile.gettempdir()) / 'water_tank_sim_revs'
+    trees = [(rev, _export(rev, keep)) for rev in a.rev] + [('this tree', ROOT)]
+    best: dict[str, dict] = {}
+    for _ in range(a.rounds):
+        for name, tree in trees:
+            r = _run(tree, a.radius, a.ticks, a.threads, a.model)
+            for state in STATES:
+                key = f'{name}|{state}'
+                if key not in best or r[state]['cpu_s'] < best[key]['cpu_s']:
+                    best[key] = {**r[state], 'n': r['n_dam' if state == 'dam_break'
+                                                      else 'n']}
     ref = trees[0][0]
     print('| tree | state | n | substeps | cpu_ms | wall_ms | cpu vs first | wall vs first | '
           'stages ms (per tick) |')
