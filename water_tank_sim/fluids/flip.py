@@ -64,6 +64,7 @@ MIC_TUNING = 0.97    # modified incomplete Cholesky (Bridson Sec. 5.2)
 MIC_SAFETY = 0.25
 PCG_TOL = 1e-6       # relative residual (max norm) of the pressure solve
 PCG_MAX_ITER = 400
+BLOCK = 256          # particles a parallel task takes in the particle passes
 
 
 class Grid(NamedTuple):
@@ -127,7 +128,7 @@ def p2g(p, vel, cmat, n, grid, a, mom, wsum):
         cmat (cap, 3, 3) [1/s, tank axes]: APIC affine matrix (row a: grad of component a);
         grid: Grid; a: component (0, 1, 2); mom, wsum: the component's face arrays, out.
     """
-    h = grid.h
+    h = (grid.h[0], grid.h[1], grid.h[2])  # values: see sample
     mom[:] = 0.0
     wsum[:] = 0.0
     dims = mom.shape
@@ -196,7 +197,9 @@ def normalise(mom, wsum):
 @nb.njit(cache=True, inline='always')
 def sample(field, a, h, px, py, pz):
     """Trilinear value of component a's face array at (px, py, pz) [m, from grid.lo] and its
-    gradient [1/s] (zero along an axis where the stencil is clamped); h (3,) the cell sizes."""
+    gradient [1/s] (zero along an axis where the stencil is clamped); h the cell sizes [m], a
+    tuple in the particle loops (values, not memory the loop's stores might alias, so the
+    compiler keeps them in registers)."""
     dims = field.shape
     i0, i1, fx, lx = _axis(px, h[0], _shift(a, 0), dims[0])
     j0, j1, fy, ly = _axis(py, h[1], _shift(a, 1), dims[1])
@@ -239,7 +242,7 @@ def sample_velocity(fu, fv, fw, h, px, py, pz):
 @nb.njit(cache=True)
 def cell_weights(p, n, grid, out):
     """Sum of the particles' trilinear weights at each cell centre (serial; out (nx, ny, nz))."""
-    h = grid.h
+    h = (grid.h[0], grid.h[1], grid.h[2])  # values: see sample
     out[:] = 0.0
     dims = out.shape
     for q in range(n):
@@ -659,10 +662,39 @@ def extrapolate(field, ok, layers, scratch):
 
 
 # ----------------------------------------------------------------------------- particles
+@nb.njit(cache=True, inline='always')
+def _rotate_affine(cmat, q, r):
+    """C = r^T C r for particle q, in place (r = R: world to tank axes; r = R^T: back)."""
+    # t = C r, then r^T t, through scalars (no allocation per particle)
+    t00 = cmat[q, 0, 0] * r[0, 0] + cmat[q, 0, 1] * r[1, 0] + cmat[q, 0, 2] * r[2, 0]
+    t01 = cmat[q, 0, 0] * r[0, 1] + cmat[q, 0, 1] * r[1, 1] + cmat[q, 0, 2] * r[2, 1]
+    t02 = cmat[q, 0, 0] * r[0, 2] + cmat[q, 0, 1] * r[1, 2] + cmat[q, 0, 2] * r[2, 2]
+    t10 = cmat[q, 1, 0] * r[0, 0] + cmat[q, 1, 1] * r[1, 0] + cmat[q, 1, 2] * r[2, 0]
+    t11 = cmat[q, 1, 0] * r[0, 1] + cmat[q, 1, 1] * r[1, 1] + cmat[q, 1, 2] * r[2, 1]
+    t12 = cmat[q, 1, 0] * r[0, 2] + cmat[q, 1, 1] * r[1, 2] + cmat[q, 1, 2] * r[2, 2]
+    t20 = cmat[q, 2, 0] * r[0, 0] + cmat[q, 2, 1] * r[1, 0] + cmat[q, 2, 2] * r[2, 0]
+    t21 = cmat[q, 2, 0] * r[0, 1] + cmat[q, 2, 1] * r[1, 1] + cmat[q, 2, 2] * r[2, 1]
+    t22 = cmat[q, 2, 0] * r[0, 2] + cmat[q, 2, 1] * r[1, 2] + cmat[q, 2, 2] * r[2, 2]
+    for a in range(3):
+        cmat[q, a, 0] = r[0, a] * t00 + r[1, a] * t10 + r[2, a] * t20
+        cmat[q, a, 1] = r[0, a] * t01 + r[1, a] * t11 + r[2, a] * t21
+        cmat[q, a, 2] = r[0, a] * t02 + r[1, a] * t12 + r[2, a] * t22
+
+
+class Pose(NamedTuple):
+    """The grid's pose: rot (3, 3) tank -> world, its transpose rot_t, and origin (3,) [m,
+    world] its low corner, c + R lo."""
+
+    rot: np.ndarray
+    rot_t: np.ndarray
+    origin: np.ndarray
+
+
 @nb.njit(cache=True, parallel=True)
-def to_tank(x, v, n, rot, origin, p, u):
-    """p = R^T (x - c) - lo and u = R^T v (rot (3, 3) tank -> world; origin = c + R lo the
-    grid's corner in the world)."""
+def to_tank(x, v, cmat, n, pose, p, u):
+    """p = R^T (x - c) - lo, u = R^T v and the affine matrices to tank axes, C = R^T C R."""
+    rot = pose.rot
+    origin = pose.origin
     for q in nb.prange(n):
         dx = x[q, 0] - origin[0]
         dy = x[q, 1] - origin[1]
@@ -670,112 +702,125 @@ def to_tank(x, v, n, rot, origin, p, u):
         for a in range(3):
             p[q, a] = rot[0, a] * dx + rot[1, a] * dy + rot[2, a] * dz
             u[q, a] = rot[0, a] * v[q, 0] + rot[1, a] * v[q, 1] + rot[2, a] * v[q, 2]
-
-
-@nb.njit(cache=True, parallel=True)
-def rotate_affine(cmat, n, r):
-    """C = r^T C r for each particle (r = R: world to tank axes; r = R^T: back), in place."""
-    for q in nb.prange(n):
-        # t = C r, then r^T t, through scalars (no allocation per particle)
-        t00 = cmat[q, 0, 0] * r[0, 0] + cmat[q, 0, 1] * r[1, 0] + cmat[q, 0, 2] * r[2, 0]
-        t01 = cmat[q, 0, 0] * r[0, 1] + cmat[q, 0, 1] * r[1, 1] + cmat[q, 0, 2] * r[2, 1]
-        t02 = cmat[q, 0, 0] * r[0, 2] + cmat[q, 0, 1] * r[1, 2] + cmat[q, 0, 2] * r[2, 2]
-        t10 = cmat[q, 1, 0] * r[0, 0] + cmat[q, 1, 1] * r[1, 0] + cmat[q, 1, 2] * r[2, 0]
-        t11 = cmat[q, 1, 0] * r[0, 1] + cmat[q, 1, 1] * r[1, 1] + cmat[q, 1, 2] * r[2, 1]
-        t12 = cmat[q, 1, 0] * r[0, 2] + cmat[q, 1, 1] * r[1, 2] + cmat[q, 1, 2] * r[2, 2]
-        t20 = cmat[q, 2, 0] * r[0, 0] + cmat[q, 2, 1] * r[1, 0] + cmat[q, 2, 2] * r[2, 0]
-        t21 = cmat[q, 2, 0] * r[0, 1] + cmat[q, 2, 1] * r[1, 1] + cmat[q, 2, 2] * r[2, 1]
-        t22 = cmat[q, 2, 0] * r[0, 2] + cmat[q, 2, 1] * r[1, 2] + cmat[q, 2, 2] * r[2, 2]
-        for a in range(3):
-            cmat[q, a, 0] = r[0, a] * t00 + r[1, a] * t10 + r[2, a] * t20
-            cmat[q, a, 1] = r[0, a] * t01 + r[1, a] * t11 + r[2, a] * t21
-            cmat[q, a, 2] = r[0, a] * t02 + r[1, a] * t12 + r[2, a] * t22
+        _rotate_affine(cmat, q, rot)
 
 
 class Transfer(NamedTuple):
     """G2P inputs: the projected faces, the faces before the pressure and gravity (FLIP),
-    the FLIP fraction (0: APIC)."""
+    the FLIP fraction (0: APIC), the cells' pressure [Pa] and density [kg/m^3]."""
 
     new: Faces
     old: Faces
     blend: float
+    pres: np.ndarray
+    dens: np.ndarray
 
 
-@nb.njit(cache=True, parallel=True)
-def g2p_advect(p, u, cmat, n, grid, tr, dt):
-    """G2P (APIC or FLIP blend) into u and cmat, then p advanced by RK2 through tr.new.
+class Particles(NamedTuple):
+    """G2P outputs, world frame: x (cap, 3) [m], v (cap, 3) [m/s], pressure (cap,) [Pa], rho
+    (cap,) [kg/m^3] (each particle's cell, nearest centre)."""
 
-    p (cap, 3) [m, from grid.lo], u (cap, 3) [m/s], cmat (cap, 3, 3) [1/s], all tank axes.
-    """
-    # fields bound to locals: prange drops stores made through a named tuple's attribute
-    h = grid.h
-    nu = tr.new.u
-    nv = tr.new.v
-    nw = tr.new.w
-    ou = tr.old.u
-    ov = tr.old.v
-    ow = tr.old.w
-    blend = tr.blend
-    for q in nb.prange(n):
+    x: np.ndarray
+    v: np.ndarray
+    pressure: np.ndarray
+    rho: np.ndarray
+
+
+@nb.njit(cache=True)
+def _g2p_block(p, u, cmat, first, last, hs, new, old, blend, cells, pose, out, dt):
+    """g2p_advect for the particles first .. last - 1 (serial); new, old: the (u, v, w) face
+    arrays; cells: (pressure, density) per cell; pose (rot, rot_t, origin); out (x, v,
+    pressure, rho)."""
+    nu, nv, nw = new
+    ou, ov, ow = old
+    pres, dens = cells
+    rot, rot_t, origin = pose
+    x, v, pressure, rho = out
+    h = (hs[0], hs[1], hs[2])  # values: see sample
+    r00, r01, r02 = rot[0, 0], rot[0, 1], rot[0, 2]
+    r10, r11, r12 = rot[1, 0], rot[1, 1], rot[1, 2]
+    r20, r21, r22 = rot[2, 0], rot[2, 1], rot[2, 2]
+    o0, o1, o2 = origin[0], origin[1], origin[2]
+    nx, ny, nz = pres.shape
+    for q in range(first, last):
         px = p[q, 0]
         py = p[q, 1]
         pz = p[q, 2]
-        ux = 0.0
-        uy = 0.0
-        uz = 0.0
-        for a in range(3):
-            if a == 0:
-                val, gx, gy, gz = sample(nu, 0, h, px, py, pz)
-                ux = val
-                prev = sample(ou, 0, h, px, py, pz)[0] if blend > 0.0 else 0.0
-            elif a == 1:
-                val, gx, gy, gz = sample(nv, 1, h, px, py, pz)
-                uy = val
-                prev = sample(ov, 1, h, px, py, pz)[0] if blend > 0.0 else 0.0
-            else:
-                val, gx, gy, gz = sample(nw, 2, h, px, py, pz)
-                uz = val
-                prev = sample(ow, 2, h, px, py, pz)[0] if blend > 0.0 else 0.0
-            if blend > 0.0:
-                u[q, a] = blend * (u[q, a] + val - prev) + (1.0 - blend) * val
-                cmat[q, a, 0] = 0.0
-                cmat[q, a, 1] = 0.0
-                cmat[q, a, 2] = 0.0
-            else:
-                u[q, a] = val
-                cmat[q, a, 0] = gx
-                cmat[q, a, 1] = gy
-                cmat[q, a, 2] = gz
+        ux, gux, guy, guz = sample(nu, 0, h, px, py, pz)
+        uy, gvx, gvy, gvz = sample(nv, 1, h, px, py, pz)
+        uz, gwx, gwy, gwz = sample(nw, 2, h, px, py, pz)
+        if blend > 0.0:
+            pu = sample(ou, 0, h, px, py, pz)[0]
+            pv = sample(ov, 1, h, px, py, pz)[0]
+            pw = sample(ow, 2, h, px, py, pz)[0]
+            u[q, 0] = blend * (u[q, 0] + ux - pu) + (1.0 - blend) * ux
+            u[q, 1] = blend * (u[q, 1] + uy - pv) + (1.0 - blend) * uy
+            u[q, 2] = blend * (u[q, 2] + uz - pw) + (1.0 - blend) * uz
+            for a in range(3):
+                for b in range(3):
+                    cmat[q, a, b] = 0.0
+        else:
+            u[q, 0] = ux
+            u[q, 1] = uy
+            u[q, 2] = uz
+            cmat[q, 0, 0] = gux
+            cmat[q, 0, 1] = guy
+            cmat[q, 0, 2] = guz
+            cmat[q, 1, 0] = gvx
+            cmat[q, 1, 1] = gvy
+            cmat[q, 1, 2] = gvz
+            cmat[q, 2, 0] = gwx
+            cmat[q, 2, 1] = gwy
+            cmat[q, 2, 2] = gwz
         # RK2 (midpoint) through the grid velocity; its first stage is the value just sampled
         mx = px + 0.5 * dt * ux
         my = py + 0.5 * dt * uy
         mz = pz + 0.5 * dt * uz
         ux, uy, uz = sample_velocity(nu, nv, nw, h, mx, my, mz)
-        p[q, 0] = px + dt * ux
-        p[q, 1] = py + dt * uy
-        p[q, 2] = pz + dt * uz
-
-
-@nb.njit(cache=True, parallel=True)
-def to_world(p, u, n, rot, origin, x, v):
-    """x = origin + R p, v = R u (the inverse of to_tank)."""
-    for q in nb.prange(n):
-        for a in range(3):
-            x[q, a] = origin[a] + rot[a, 0] * p[q, 0] + rot[a, 1] * p[q, 1] + rot[a, 2] * p[q, 2]
-            v[q, a] = rot[a, 0] * u[q, 0] + rot[a, 1] * u[q, 1] + rot[a, 2] * u[q, 2]
-
-
-@nb.njit(cache=True, parallel=True)
-def particle_cells(p, n, grid, pres, dens, pressure, rho):
-    """Each particle's pressure [Pa] and density [kg/m^3] from its cell (nearest centre)."""
-    h = grid.h
-    nx, ny, nz = pres.shape
-    for q in nb.prange(n):
-        i = min(max(int(p[q, 0] / h[0]), 0), nx - 1)
-        j = min(max(int(p[q, 1] / h[1]), 0), ny - 1)
-        k = min(max(int(p[q, 2] / h[2]), 0), nz - 1)
+        px = px + dt * ux
+        py = py + dt * uy
+        pz = pz + dt * uz
+        p[q, 0] = px
+        p[q, 1] = py
+        p[q, 2] = pz
+        i = min(max(int(px / h[0]), 0), nx - 1)
+        j = min(max(int(py / h[1]), 0), ny - 1)
+        k = min(max(int(pz / h[2]), 0), nz - 1)
         pressure[q] = pres[i, j, k]
         rho[q] = dens[i, j, k]
+        x[q, 0] = o0 + r00 * px + r01 * py + r02 * pz
+        x[q, 1] = o1 + r10 * px + r11 * py + r12 * pz
+        x[q, 2] = o2 + r20 * px + r21 * py + r22 * pz
+        vx = u[q, 0]
+        vy = u[q, 1]
+        vz = u[q, 2]
+        v[q, 0] = r00 * vx + r01 * vy + r02 * vz
+        v[q, 1] = r10 * vx + r11 * vy + r12 * vz
+        v[q, 2] = r20 * vx + r21 * vy + r22 * vz
+        _rotate_affine(cmat, q, rot_t)  # back to world axes
+
+
+@nb.njit(cache=True, parallel=True)
+def g2p_advect(p, u, cmat, n, grid, tr, dt, pose, out):
+    """G2P (APIC or FLIP blend) into u and cmat, p advanced by RK2 through tr.new, then the
+    particles back to the world (out: Particles; cmat to world axes, C = R C R^T).
+
+    p (cap, 3) [m, from grid.lo], u (cap, 3) [m/s], cmat (cap, 3, 3) [1/s], tank axes in.
+    Blocks of BLOCK particles in parallel: a particle's result is its own (same bits on any
+    number of threads); the loop body lives in _g2p_block because a parallel loop around it
+    took Numba minutes to compile.
+    """
+    # plain arrays and tuples of them: a parallel loop takes no named tuples
+    h = grid.h
+    new = (tr.new.u, tr.new.v, tr.new.w)
+    old = (tr.old.u, tr.old.v, tr.old.w)
+    blend = tr.blend
+    cells = (tr.pres, tr.dens)
+    frame = (pose.rot, pose.rot_t, pose.origin)
+    dest = (out.x, out.v, out.pressure, out.rho)
+    for b in nb.prange((n + BLOCK - 1) // BLOCK):
+        _g2p_block(p, u, cmat, b * BLOCK, min(n, (b + 1) * BLOCK), h, new, old, blend, cells,
+                   frame, dest, dt)
 
 
 # ----------------------------------------------------------------------------- model
@@ -865,8 +910,8 @@ class FLIP(FluidModel):
             self.cmat[self._affine_n:n] = 0.0
             self._affine_n = n
         with self.ctx.timer('transfer'):
-            to_tank(st.pos, st.vel, n, rot, origin, self.p, self.u)
-            rotate_affine(self.cmat, n, rot)  # the affine part to tank axes
+            pose = Pose(rot, np.ascontiguousarray(rot.T), origin)
+            to_tank(st.pos, st.vel, self.cmat, n, pose, self.p, self.u)
             p2g_all(self.p, self.u, self.cmat, n, grid, self.faces, self.wsum, self.weights)
             for a in range(3):
                 normalise(self.faces[a], self.wsum[a])
@@ -896,12 +941,10 @@ class FLIP(FluidModel):
                     extrapolate(self.old[a], self.valid[a], EXTRAPOLATE_LAYERS,
                                 self.scratch[a])
         with self.ctx.timer('transfer'):
-            tr = Transfer(self.faces, self.old, float(cfg.flip_blend))
-            g2p_advect(self.p, self.u, self.cmat, n, grid, tr, dt)
-            pres = self.q * (self.rho0 / dt)
-            particle_cells(self.p, n, grid, pres, dens * self.rho0, self.pressure_pa, self.rho)
-            to_world(self.p, self.u, n, rot, origin, st.pos, st.vel)
-            rotate_affine(self.cmat, n, np.ascontiguousarray(rot.T))  # back to world axes
+            tr = Transfer(self.faces, self.old, float(cfg.flip_blend), self.q * (self.rho0 / dt),
+                          dens * self.rho0)
+            out = Particles(st.pos, st.vel, self.pressure_pa, self.rho)
+            g2p_advect(self.p, self.u, self.cmat, n, grid, tr, dt, pose, out)
             clamp_inside(st.pos, st.vel, st.radius, n, tk.walls(), 8, NO_CLEAR, math.inf)
         fl = dens[self.phi < 0.0]
         self.last_error = ((float(np.maximum(fl - 1.0, 0.0).mean()),
