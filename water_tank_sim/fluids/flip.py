@@ -634,30 +634,50 @@ def subtract_gradient(faces, grid, phi, q, valid):
 
 
 @nb.njit(cache=True)
+def _extend_plane(field, ok, i, mark):
+    """One layer of extrapolate on the face plane i: an unmarked face next to marked ones
+    (6-neighbours) takes their mean; mark records the faces it defined."""
+    nx, ny, nz = field.shape
+    for j in range(ny):
+        for k in range(nz):
+            if ok[i, j, k]:
+                continue
+            acc = 0.0
+            cnt = 0
+            if i > 0 and ok[i - 1, j, k]:
+                acc += field[i - 1, j, k]
+                cnt += 1
+            if i + 1 < nx and ok[i + 1, j, k]:
+                acc += field[i + 1, j, k]
+                cnt += 1
+            if j > 0 and ok[i, j - 1, k]:
+                acc += field[i, j - 1, k]
+                cnt += 1
+            if j + 1 < ny and ok[i, j + 1, k]:
+                acc += field[i, j + 1, k]
+                cnt += 1
+            if k > 0 and ok[i, j, k - 1]:
+                acc += field[i, j, k - 1]
+                cnt += 1
+            if k + 1 < nz and ok[i, j, k + 1]:
+                acc += field[i, j, k + 1]
+                cnt += 1
+            if cnt:
+                field[i, j, k] = acc / cnt
+                mark[i, j, k] = 1
+
+
+@nb.njit(cache=True, parallel=True)
 def extrapolate(field, ok, layers, scratch):
     """Extend the face velocities marked ok into the others, ``layers`` times: an unmarked
-    face next to marked ones (6-neighbours, same component) takes their mean."""
-    nx, ny, nz = field.shape
+    face next to marked ones (6-neighbours, same component) takes their mean. A layer reads
+    only marked faces and writes only unmarked ones, so its planes run in parallel (same
+    bits on any number of threads)."""
+    nx = field.shape[0]
     for _ in range(layers):
         scratch[:] = ok
-        for i in range(nx):
-            for j in range(ny):
-                for k in range(nz):
-                    if ok[i, j, k]:
-                        continue
-                    acc = 0.0
-                    cnt = 0
-                    for a in range(3):
-                        for sgn in (-1, 1):
-                            ii = i + (sgn if a == 0 else 0)
-                            jj = j + (sgn if a == 1 else 0)
-                            kk = k + (sgn if a == 2 else 0)
-                            if 0 <= ii < nx and 0 <= jj < ny and 0 <= kk < nz and ok[ii, jj, kk]:
-                                acc += field[ii, jj, kk]
-                                cnt += 1
-                    if cnt:
-                        field[i, j, k] = acc / cnt
-                        scratch[i, j, k] = 1
+        for i in nb.prange(nx):
+            _extend_plane(field, ok, i, scratch)
         ok[:] = scratch
 
 
