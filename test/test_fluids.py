@@ -609,6 +609,24 @@ def test_colours_by_depth_and_speed(settled):
         sim.fluid.color_values('temperature')
 
 
+def test_colour_map_pass_equals_numpys_interpolation():
+    """The cloud's one-pass colour map gives np.rint(np.interp(...)) per channel exactly: at
+    random values, at every node and either side of it, and at the ends."""
+    from water_tank_sim import cloudcols
+
+    rng = np.random.default_rng(3)
+    for cmap in (measures.DEPTH_MAP, measures.SPEED_MAP):
+        nodes = np.ascontiguousarray(cmap[:, 0])
+        values = np.ascontiguousarray(cmap[:, 1:])
+        vals = np.concatenate([rng.random(20_000), np.linspace(0.0, 1.0, 10_001), nodes,
+                               np.nextafter(nodes, 2.0), np.nextafter(nodes, -1.0).clip(0.0)])
+        expect = np.rint(np.stack([np.interp(vals, nodes, values[:, c]) for c in range(3)],
+                                  axis=1)).astype(np.uint8)
+        got = np.empty((len(vals), 3), np.uint8)
+        cloudcols.map_colors(vals, nodes, values, cloudcols.map_slopes(nodes, values), got)
+        assert np.array_equal(got, expect)
+
+
 def test_column_depths_equal_the_sorted_column_tops():
     """The node's depth colour (one pass per bin) gives the depths of the sorted column tops
     that the surface fit uses, bit for bit, on scattered points with tied heights."""

@@ -60,3 +60,43 @@ def column_depths(pos, cell, out):
         top[k] = max(top[k], pos[i, 2])
     for i in range(n):
         out[i] = top[key[i]] - pos[i, 2]
+
+
+@nb.njit(cache=True)
+def map_colors(vals, nodes, values, slopes, out):
+    """RGB of a piecewise-linear colour map, rounded: the same numbers as
+    np.rint(np.interp(vals, nodes, values[:, c])) for each channel c, in one pass instead of
+    three interpolations and a rounding (~1 ms of an 18.5k cloud, built every tick). Step for
+    step numpy's interpolation: the segment nodes[j] <= v < nodes[j + 1], a node's own value
+    at a node, the end values beyond the ends, slopes from map_slopes.
+
+    Args: vals (n,) in [0, 1] (NaN: the first colour); nodes (m,) increasing; values (m, 3);
+    slopes (m - 1, 3); out (n, 3) uint8.
+    """
+    m = nodes.shape[0]
+    first = nodes[0]
+    last = nodes[m - 1]
+    for i in range(vals.shape[0]):
+        x = vals[i]
+        if not x > first:  # at or below the first node, or NaN: the first colour
+            j = 0
+            exact = True
+        elif x >= last:
+            j = m - 1
+            exact = True
+        else:
+            j = 0
+            while nodes[j + 1] <= x:
+                j += 1
+            exact = nodes[j] == x
+        for c in range(3):
+            if exact:
+                r = values[j, c]
+            else:
+                r = slopes[j, c] * (x - nodes[j]) + values[j, c]
+            out[i, c] = np.uint8(np.rint(r))
+
+
+def map_slopes(nodes: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """(m - 1, 3) slopes of the colour map's segments, as np.interp computes them."""
+    return (values[1:] - values[:-1]) / (nodes[1:] - nodes[:-1])[:, None]

@@ -186,12 +186,15 @@ def color_values(model: FluidModel, mode: str) -> np.ndarray:
 
 def colors(model: FluidModel, mode: str) -> np.ndarray:
     """(n, 3) uint8 RGB from color_values through a water-like colour map."""
+    from ..cloudcols import map_colors, map_slopes  # kernels: see color_values
+
     vals = color_values(model, mode)
     cmap = SPEED_MAP if mode == 'speed' else DEPTH_MAP
-    rgb = np.empty((len(vals), 3))
-    for c in range(3):
-        rgb[:, c] = np.interp(vals, cmap[:, 0], cmap[:, c + 1])
-    return np.rint(rgb).astype(np.uint8)
+    nodes = np.ascontiguousarray(cmap[:, 0])
+    values = np.ascontiguousarray(cmap[:, 1:])
+    rgb = np.empty((len(vals), 3), np.uint8)
+    map_colors(vals, nodes, values, map_slopes(nodes, values), rgb)
+    return rgb
 
 
 def depth_profile(model: FluidModel, bins: int = 4) -> dict[str, np.ndarray]:
