@@ -229,13 +229,32 @@ def sample(field, a, h, px, py, pz):
 
 
 @nb.njit(cache=True, inline='always')
+def sample_value(field, a, h, px, py, pz):
+    """sample's value alone (the same sum: the same bits), a smaller body to inline."""
+    dims = field.shape
+    i0, i1, fx, _ = _axis(px, h[0], _shift(a, 0), dims[0])
+    j0, j1, fy, _ = _axis(py, h[1], _shift(a, 1), dims[1])
+    k0, k1, fz, _ = _axis(pz, h[2], _shift(a, 2), dims[2])
+    val = 0.0
+    for di in range(2):
+        ii = i1 if di else i0
+        wx = fx if di else 1.0 - fx
+        for dj in range(2):
+            jj = j1 if dj else j0
+            wy = fy if dj else 1.0 - fy
+            for dk in range(2):
+                kk = k1 if dk else k0
+                wz = fz if dk else 1.0 - fz
+                val += wx * wy * wz * field[ii, jj, kk]
+    return val
+
+
+@nb.njit(cache=True, inline='always')
 def sample_velocity(fu, fv, fw, h, px, py, pz):
     """The face velocity [m/s, tank axes] at a point [m, from grid.lo] (fu, fv, fw: the
     three components' face arrays)."""
-    u = sample(fu, 0, h, px, py, pz)[0]
-    v = sample(fv, 1, h, px, py, pz)[0]
-    w = sample(fw, 2, h, px, py, pz)[0]
-    return u, v, w
+    return (sample_value(fu, 0, h, px, py, pz), sample_value(fv, 1, h, px, py, pz),
+            sample_value(fw, 2, h, px, py, pz))
 
 
 # ----------------------------------------------------------------------------- cells
@@ -747,10 +766,13 @@ class Particles(NamedTuple):
 
 
 @nb.njit(cache=True)
-def _g2p_block(p, u, cmat, first, last, hs, new, old, blend, cells, pose, out, dt):
-    """g2p_advect for the particles first .. last - 1 (serial); new, old: the (u, v, w) face
-    arrays; cells: (pressure, density) per cell; pose (rot, rot_t, origin); out (x, v,
-    pressure, rho)."""
+def _g2p_block(first, last, parts, fields, cells, pose, out, dt):
+    """g2p_advect for the particles first .. last - 1 (serial); parts (p, u, cmat); fields
+    (h, new, old, blend): the cell sizes, the (u, v, w) face arrays after and before the
+    projection, the FLIP fraction; cells (pressure, density) per cell; pose (rot, rot_t,
+    origin); out (x, v, pressure, rho)."""
+    p, u, cmat = parts
+    hs, new, old, blend = fields
     nu, nv, nw = new
     ou, ov, ow = old
     pres, dens = cells
@@ -770,9 +792,7 @@ def _g2p_block(p, u, cmat, first, last, hs, new, old, blend, cells, pose, out, d
         uy, gvx, gvy, gvz = sample(nv, 1, h, px, py, pz)
         uz, gwx, gwy, gwz = sample(nw, 2, h, px, py, pz)
         if blend > 0.0:
-            pu = sample(ou, 0, h, px, py, pz)[0]
-            pv = sample(ov, 1, h, px, py, pz)[0]
-            pw = sample(ow, 2, h, px, py, pz)[0]
+            pu, pv, pw = sample_velocity(ou, ov, ow, h, px, py, pz)
             u[q, 0] = blend * (u[q, 0] + ux - pu) + (1.0 - blend) * ux
             u[q, 1] = blend * (u[q, 1] + uy - pv) + (1.0 - blend) * uy
             u[q, 2] = blend * (u[q, 2] + uz - pw) + (1.0 - blend) * uz
@@ -839,8 +859,8 @@ def g2p_advect(p, u, cmat, n, grid, tr, dt, pose, out):
     frame = (pose.rot, pose.rot_t, pose.origin)
     dest = (out.x, out.v, out.pressure, out.rho)
     for b in nb.prange((n + BLOCK - 1) // BLOCK):
-        _g2p_block(p, u, cmat, b * BLOCK, min(n, (b + 1) * BLOCK), h, new, old, blend, cells,
-                   frame, dest, dt)
+        _g2p_block(b * BLOCK, min(n, (b + 1) * BLOCK), (p, u, cmat), (h, new, old, blend),
+                   cells, frame, dest, dt)
 
 
 # ----------------------------------------------------------------------------- model
