@@ -169,8 +169,12 @@ _MODEL: dict[str, dict[str, Any]] = {'pbf': {'substeps': 2}, 'clavet': {'substep
                                      'flip': {'substeps': 1}}
 # The scenes each model has (flip: box tanks only, and no emitter scene yet).
 _FLIP_SCENES = ('dam_break', 'tilt')
+# Per scene and model: tilt_flip with 16,000 particles (a 40 x 40 x 10 lattice), which flip
+# keeps at 60 Hz on 2 cores with room to spare (18,490 at 0.92-1.1x; docs/perf/water.md).
+_SCENE_MODEL: dict[tuple[str, str], dict[str, Any]] = {('tilt', 'flip'): {'radius': 0.0125}}
 
-# Defaults: spacings 2 r that divide the water region exactly, a few thousand particles.
+# Defaults: spacings 2 r that divide the water region exactly, a few thousand particles
+# (but _SCENE_MODEL).
 _SCENES: dict[str, tuple[str, dict[str, Any], Any, Any]] = {
     'dam_break': (
         'a water column a x 2a released at t = 0 at one end of a long box tank (tank_size, '
@@ -198,7 +202,8 @@ for _name, (_desc, _over, _populate, _event) in _SCENES.items():
             name=_name + _suffix,
             description=f'{_desc} [{_model}]',
             components=(*_WATER, _model),
-            overrides={**_COMMON, **_MODEL[_model], **_over},
+            overrides={**_COMMON, **_MODEL[_model], **_over,
+                       **_SCENE_MODEL.get((_name, _model), {})},
             populate=_populate,
             on_tick=_event,
         ))
