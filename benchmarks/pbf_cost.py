@@ -35,6 +35,8 @@ DAM_N = 20_000  # particles asked of benchmarks.perf._scaled_sim for the dam bre
 
 
 def _scene(base: str, model: str) -> str:
+    # benchmarks.perf.model_scene, not imported: measure() runs against a revision's package,
+    # which may predate it
     return base if model == 'pbf' else f'{base}_{model}'
 
 

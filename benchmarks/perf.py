@@ -156,8 +156,13 @@ def _ball_sim(n: int, state: str = 'landing') -> Simulator:
     return sim
 
 
+def model_scene(base: str, model: str) -> str:
+    """The scene ``base`` with ``model``'s water (pbf: ``base``; others ``base_<model>``)."""
+    return base if model == 'pbf' else f'{base}_{model}'
+
+
 def _dam_scene(model: str) -> str:
-    return 'dam_break' if model == 'pbf' else f'dam_break_{model}'
+    return model_scene('dam_break', model)
 
 
 def water_models() -> list[str]:
@@ -447,10 +452,10 @@ def bench_water(tilt_n: int, dam_n: list[int], ticks: int, repeat: int,
     that has the scene (pbf: ``tilt``; others ``tilt_<model>``)."""
     rows = []
     for model in models:
-        suffix = '' if model == 'pbf' else f'_{model}'
-        if 'tilt' + suffix not in scenes.SCENES:
+        if model_scene('tilt', model) not in scenes.SCENES:
             continue
-        sim = _scaled_sim('tilt' + suffix, tilt_n, {'tilt_time': still_s + ticks / 60.0})
+        sim = _scaled_sim(model_scene('tilt', model), tilt_n,
+                          {'tilt_time': still_s + ticks / 60.0})
         rows.append(_rtf_row(sim, 'tilt', 'still', tilt_n, ticks, repeat))
         sim.run(max(0.0, sim.cfg.tilt_time + slosh_s - sim.time))
         rows.append(_rtf_row(sim, 'tilt', 'sloshing', tilt_n, ticks, repeat))
