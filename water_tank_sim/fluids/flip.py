@@ -229,32 +229,13 @@ def sample(field, a, h, px, py, pz):
 
 
 @nb.njit(cache=True, inline='always')
-def sample_value(field, a, h, px, py, pz):
-    """sample's value alone (the same sum: the same bits), a smaller body to inline."""
-    dims = field.shape
-    i0, i1, fx, _ = _axis(px, h[0], _shift(a, 0), dims[0])
-    j0, j1, fy, _ = _axis(py, h[1], _shift(a, 1), dims[1])
-    k0, k1, fz, _ = _axis(pz, h[2], _shift(a, 2), dims[2])
-    val = 0.0
-    for di in range(2):
-        ii = i1 if di else i0
-        wx = fx if di else 1.0 - fx
-        for dj in range(2):
-            jj = j1 if dj else j0
-            wy = fy if dj else 1.0 - fy
-            for dk in range(2):
-                kk = k1 if dk else k0
-                wz = fz if dk else 1.0 - fz
-                val += wx * wy * wz * field[ii, jj, kk]
-    return val
-
-
-@nb.njit(cache=True, inline='always')
 def sample_velocity(fu, fv, fw, h, px, py, pz):
     """The face velocity [m/s, tank axes] at a point [m, from grid.lo] (fu, fv, fw: the
     three components' face arrays)."""
-    return (sample_value(fu, 0, h, px, py, pz), sample_value(fv, 1, h, px, py, pz),
-            sample_value(fw, 2, h, px, py, pz))
+    u = sample(fu, 0, h, px, py, pz)[0]
+    v = sample(fv, 1, h, px, py, pz)[0]
+    w = sample(fw, 2, h, px, py, pz)[0]
+    return u, v, w
 
 
 # ----------------------------------------------------------------------------- cells
