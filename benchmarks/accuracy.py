@@ -52,8 +52,8 @@ from water_tank_sim.scenes.water import dam_measures
 from water_tank_sim.simulator import Simulator
 
 MODELS = ('balls', 'pbf', 'clavet')
-SCENE = {'balls': 'cube_drop', 'pbf': 'dam_break', 'clavet': 'dam_break_clavet'}
-REST_SCENE = {'pbf': 'tilt', 'clavet': 'tilt_clavet'}
+SCENE = {'balls': 'cube_drop', 'pbf': 'dam_break_pbf', 'clavet': 'dam_break_clavet'}
+REST_SCENE = {'pbf': 'tilt_pbf', 'clavet': 'tilt_clavet'}
 # The fluid test sizes (as in test_fluids): a small dam break and still water in a small cube.
 DAM = {'tank_size': (0.6, 0.12, 0.3), 'radius': 0.0075, 'dam_width': 0.12}
 STILL = {'tank_size': (0.4, 0.4, 0.4), 'radius': 0.02, 'fluid_depth': 0.2, 'tilt_time': 1000.0}

@@ -7,8 +7,8 @@ water still and then sloshing, and the dam break after its release, at 60 Hz. Ea
 the CPU time (process_time, all threads: insensitive to other processes taking the cores,
 which wall time is not) and the wall time of a tick, and the stage split; the table gives
 the ratios to the first REV, from the best round of each. Threads: --threads (default 2).
---model picks the fluid model's scenes (pbf: tilt and dam_break; flip: tilt_flip and
-dam_break_flip).
+--model picks the fluid model's tilt and dam break scenes (by their components, so that
+revisions before and after flip became the unsuffixed water model both run).
 
 `--kernels REV` compares the pair passes instead, in one process: REV's fluids/pbf.py and
 fluids/base.py are loaded beside this tree's (as water_tank_sim.fluids._ref_pbf / _ref_base),
@@ -35,9 +35,15 @@ DAM_N = 20_000  # particles asked of benchmarks.perf._scaled_sim for the dam bre
 
 
 def _scene(base: str, model: str) -> str:
-    # benchmarks.perf.model_scene, not imported: measure() runs against a revision's package,
-    # which may predate it
-    return base if model == 'pbf' else f'{base}_{model}'
+    # not benchmarks.perf.model_scene: measure() runs against a revision's package, whose
+    # scene names may predate it (pbf's scenes had no suffix, flip's ended in _flip)
+    from water_tank_sim.scenes import SCENES
+
+    for name in (base, f'{base}_{model}'):
+        if name in SCENES and model in SCENES[name].components:
+            return name
+    msg = f'no {base} scene with {model} in this revision'
+    raise SystemExit(msg)
 
 
 def measure(radius: float, ticks: int, threads: int, model: str = 'pbf') -> dict:

@@ -157,8 +157,8 @@ def _ball_sim(n: int, state: str = 'landing') -> Simulator:
 
 
 def model_scene(base: str, model: str) -> str:
-    """The scene ``base`` with ``model``'s water (pbf: ``base``; others ``base_<model>``)."""
-    return base if model == 'pbf' else f'{base}_{model}'
+    """The scene ``base`` with ``model``'s water (flip: ``base``; others ``base_<model>``)."""
+    return base if model == 'flip' else f'{base}_{model}'
 
 
 def _dam_scene(model: str) -> str:
@@ -449,7 +449,7 @@ def bench_water(tilt_n: int, dam_n: list[int], ticks: int, repeat: int,
     water still (before the tilt, commanded at ``still_s`` instead of its tilt_time) and
     sloshing (``slosh_s`` after it: the tank has arrived and the water runs up its side), and
     the dam break after the release (peers.T0), each at ~n particles, for each of ``models``
-    that has the scene (pbf: ``tilt``; others ``tilt_<model>``)."""
+    that has the scene (flip: ``tilt``; others ``tilt_<model>``)."""
     rows = []
     for model in models:
         if model_scene('tilt', model) not in scenes.SCENES:

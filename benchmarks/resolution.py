@@ -31,10 +31,10 @@ from water_tank_sim.fluids import dambreak, sloshing
 
 MODELS = ('pbf', 'clavet', 'flip')
 CASES = ('dam_break', 'slosh')
-SCENE = {('pbf', 'dam_break'): 'dam_break', ('clavet', 'dam_break'): 'dam_break_clavet',
-         ('flip', 'dam_break'): 'dam_break_flip',
-         ('pbf', 'slosh'): 'slosh', ('clavet', 'slosh'): 'slosh_clavet',
-         ('flip', 'slosh'): 'slosh_flip'}
+SCENE = {('pbf', 'dam_break'): 'dam_break_pbf', ('clavet', 'dam_break'): 'dam_break_clavet',
+         ('flip', 'dam_break'): 'dam_break',
+         ('pbf', 'slosh'): 'slosh_pbf', ('clavet', 'slosh'): 'slosh_clavet',
+         ('flip', 'slosh'): 'slosh'}
 DAM = {'tank_size': (0.6, 0.12, 0.3), 'dam_width': 0.12}
 SLOSH = {'tilt_time': 0.2}  # the tilt early: the lattice starts at rest
 PRIMARY = {'dam_break': 'dam_exp_err', 'slosh': 'slosh_err'}

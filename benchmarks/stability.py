@@ -138,22 +138,22 @@ CASES: tuple[Case, ...] = (
          {'scene': 'dam_break_clavet', 'fluid_stiffness': 100.0, 'max_substeps': 256},
          2.0, 0.5),
     Case('pbf_largest_dt', 'PBF dam break at the largest dt the CLI accepts (rate_hz 1)',
-         {'scene': 'dam_break', 'rate_hz': 1.0}, 10.0, 4.0),
+         {'scene': 'dam_break_pbf', 'rate_hz': 1.0}, 10.0, 4.0),
     Case('clavet_largest_dt', 'Clavet dam break at the largest dt the CLI accepts (rate_hz 1: '
          'its sound speed needs 1,373 substeps a tick; max_substeps raised, else refused)',
          {'scene': 'dam_break_clavet', 'rate_hz': 1.0, 'max_substeps': 2048}, 10.0, 4.0),
-    Case('slosh_60s', 'PBF sloshing (scene slosh, 2,000 particles), 60 s after a 6 deg tilt '
+    Case('slosh_60s', 'PBF sloshing (scene slosh_pbf, 2,000 particles), 60 s after a 6 deg tilt '
          'and back: energy never above its value once level, finite',
-         {'scene': 'slosh'}, 60.0, 10.0, still_from=SLOSH_STILL),
+         {'scene': 'slosh_pbf'}, 60.0, 10.0, still_from=SLOSH_STILL),
     Case('slosh_clavet_60s', 'Clavet sloshing (scene slosh_clavet at r = 1/32 m, 1,024 '
          'particles), 60 s after the tilt: energy never above its value once level, finite',
          {'scene': 'slosh_clavet', 'radius': 0.03125}, 60.0, 10.0, still_from=SLOSH_STILL),
     Case('flip_largest_dt', 'FLIP dam break at the largest dt the CLI accepts (rate_hz 1: the '
          'grid CFL asks for more than max_substeps, so a substep crosses cells)',
-         {'scene': 'dam_break_flip', 'rate_hz': 1.0}, 10.0, 4.0),
-    Case('slosh_flip_60s', 'FLIP sloshing (scene slosh_flip, 2,000 particles), 60 s after '
+         {'scene': 'dam_break', 'rate_hz': 1.0}, 10.0, 4.0),
+    Case('slosh_flip_60s', 'FLIP sloshing (scene slosh, 2,000 particles), 60 s after '
          'the tilt: energy never above its value once level, finite',
-         {'scene': 'slosh_flip'}, 60.0, 10.0, still_from=SLOSH_STILL),
+         {'scene': 'slosh'}, 60.0, 10.0, still_from=SLOSH_STILL),
     Case('spawn_every_tick', 'a 1,000-ball block dropped every tick until the tank is full',
          {'scene': 'cube_drop', 'max_particles': 20000}, 3.0, 1.5, drive=_spawn_every_tick,
          overlap_every=5, settle=1.0),

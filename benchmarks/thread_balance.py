@@ -1,6 +1,6 @@
 """How evenly the PBF pair passes split over two threads: per-thread CPU time of each pass.
 
-`python -m benchmarks.thread_balance [--radius R] [--state still|sloshing]` runs the tilt scene
+`python -m benchmarks.thread_balance [--radius R] [--state still|sloshing]` runs the tilt_pbf scene
 to a still or sloshing state, then times pbf_lambda, pbf_delta, viscous_velocities and whole
 ticks at 2 threads, reading every thread's CPU time from /proc/self/task/*/schedstat. Run it
 with OMP_WAIT_POLICY=passive, so that a thread waiting at the end of a pass sleeps instead of
@@ -38,7 +38,7 @@ def measure(radius: float, state: str, reps: int = 30) -> dict:
     from water_tank_sim.simulator import Simulator
 
     sloshing = state == 'sloshing'
-    sim = Simulator(make_config({'scene': 'tilt', 'radius': radius, 'max_particles': 400_000,
+    sim = Simulator(make_config({'scene': 'tilt_pbf', 'radius': radius, 'max_particles': 400_000,
                                  'tilt_time': 0.1 if sloshing else 100.0}))
     sim.threads = 2
     sim.run(0.5 if sloshing else 0.07)

@@ -68,3 +68,26 @@ def test_a_bag_without_configuration_is_refused(tmp_path):
     w.close()
     with pytest.raises(ResimError, match='no recorded configuration'):
         resim(tmp_path / 'other')
+
+
+def test_a_format_1_bag_resims_under_its_scenes_new_names(tmp_path, capsys):
+    """Bags of format 1 named pbf's scenes without a suffix (`tilt` was today's `tilt_pbf`):
+    resim maps the name and reproduces the run byte for byte (unmapped, `tilt` would be flip);
+    an old `*_flip` name typed today is refused with its new name."""
+    from water_tank_sim.bags.layout import FORMAT_1
+    from water_tank_sim.config import make_config
+    from water_tank_sim.errors import ConfigError
+
+    bag = tmp_path / 'old'
+    assert cli.main(['run', '--scene', 'tilt_pbf', '--duration', '0.25', '--set',
+                     'radius=0.05', '--bag', str(bag)]) == 0
+    meta = load_metadata(bag / 'metadata.yaml')
+    payload = json.loads(meta['custom_data'][CUSTOM_DATA_KEY])
+    payload['format'] = FORMAT_1
+    payload['scene'] = payload['config']['scene'] = 'tilt'
+    meta['custom_data'][CUSTOM_DATA_KEY] = json.dumps(payload)
+    dump_metadata(bag, meta)
+    report = resim(bag)
+    assert report.ok and report.compared == 15, report.summary()
+    with pytest.raises(ConfigError, match="'tilt_flip' is now called 'tilt'"):
+        make_config({'scene': 'tilt_flip'})

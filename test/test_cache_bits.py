@@ -112,7 +112,7 @@ def test_pbf_pair_passes_cold_and_cached_agree(tmp_path, monkeypatch):
         return kernel(*args)
 
     monkeypatch.setattr(pbf, 'pbf_lambda', capture)
-    Simulator(make_config({'scene': 'dam_break'})).step()
+    Simulator(make_config({'scene': 'dam_break_pbf'})).step()
     monkeypatch.undo()
     cold, cached = _cold_then_cached(tmp_path, CALL_PBF, seen[0])
     assert cold and cold == cached

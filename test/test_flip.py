@@ -27,7 +27,7 @@ def test_flip_sloshing_period_and_damping():
 def test_flip_still_water_stays_still_and_keeps_its_volume():
     """Still water (small cube, 1,000 particles) after 4 s: kinetic energy below 1e-4 m g H
     (the pbf limit of test_fluids), the mean height within 0.5 mm, cells at rest density."""
-    sim = Simulator(scene='tilt_flip', **SMALL)
+    sim = Simulator(scene='tilt', **SMALL)
     n = sim.state.n
     z0 = float(sim.state.pos[:n, 2].mean())
     sim.run(4.0)
@@ -40,7 +40,7 @@ def test_flip_still_water_stays_still_and_keeps_its_volume():
 
 def test_flip_tilt_ends_level():
     """The tilt scene (small cube, 20 deg): the surface ends level in the world within 1 deg."""
-    sim = Simulator(scene='tilt_flip', **{**SMALL, 'tilt_time': 0.2, 'tilt_angle': 20.0})
+    sim = Simulator(scene='tilt', **{**SMALL, 'tilt_time': 0.2, 'tilt_angle': 20.0})
     sim.run(4.0)
     assert sim.metrics()['surface_tilt_deg'] < 1.0
 
@@ -49,7 +49,7 @@ def test_flip_same_bits_on_one_and_two_threads():
     """The same run gives the same positions and velocities bit for bit on 1 and 2 threads."""
     out = []
     for threads in (1, 2):
-        sim = Simulator(scene='tilt_flip', **{**SMALL, 'tilt_time': 0.1})
+        sim = Simulator(scene='tilt', **{**SMALL, 'tilt_time': 0.1})
         sim.threads = threads
         sim.run(0.5)
         out.append(sim.state.copy_arrays())

@@ -29,7 +29,7 @@ DAM = {'tank_size': (0.6, 0.12, 0.3), 'radius': 0.0075, 'dam_width': 0.12}
 
 def still(model: str, depth: float = 0.2, **kw) -> Simulator:
     """Still water in the small cube (the tilt scene with its tilt far away)."""
-    scene = 'tilt' if model == 'pbf' else 'tilt_clavet'
+    scene = 'tilt_pbf' if model == 'pbf' else 'tilt_clavet'
     return Simulator(scene=scene, fluid_depth=depth, tilt_time=1000.0, **SMALL, **kw)
 
 
@@ -130,10 +130,10 @@ def test_wall_shift_gives_first_layer_the_interior_density(kind, scale):
 
 # ------------------------------------------------------------------------------ registry
 def test_models_and_scenes_are_registered():
-    """Both models are selectable, each water scene picks exactly one."""
-    assert set(FLUID_MODELS) >= {'pbf', 'clavet'}
-    for name in ('dam_break', 'tilt', 'pour'):
-        for suffix, model in (('', 'pbf'), ('_clavet', 'clavet')):
+    """Every model is selectable, each water scene picks exactly one (flip's have no suffix)."""
+    assert set(FLUID_MODELS) >= {'pbf', 'clavet', 'flip'}
+    for name in ('dam_break', 'tilt', 'pour', 'slosh'):
+        for suffix, model in (('', 'flip'), ('_pbf', 'pbf'), ('_clavet', 'clavet')):
             comps = set(SCENES[name + suffix].components)
             assert model in comps and len(comps & set(FLUID_MODELS)) == 1
     sim = Simulator(scene='tilt_clavet', **SMALL)
@@ -348,7 +348,7 @@ def test_pbf_new_water_is_relaxed_to_rest_density():
 def test_walls_carry_their_motion_without_bounce(model):
     """A drop hitting the floor does not bounce (no reflected velocity), and water resting on a
     rising floor moves with it (velocity from positions carries the wall motion)."""
-    scene = 'tilt' if model == 'pbf' else 'tilt_clavet'
+    scene = 'tilt_pbf' if model == 'pbf' else 'tilt_clavet'
     sim = Simulator(scene=scene, fluid_depth=0.0, tilt_time=1000.0, **SMALL)
     sim.spawn(np.array([[0.0, 0.0, -0.1]]), np.array([[0.0, 0.0, -2.0]]))
     sim.run(0.2)
@@ -451,7 +451,7 @@ def test_clavet_displacements_are_the_energy_gradient():
 def test_clavet_new_water_starts_at_rest():
     """Spawned water is relaxed until it stores < REST_TOL m g H, moving by far less than d."""
     clav = Simulator(scene='dam_break_clavet', **DAM)
-    lattice = Simulator(scene='dam_break', **DAM)     # same lattice and jitter, not relaxed
+    lattice = Simulator(scene='dam_break_pbf', **DAM)  # same lattice and jitter, not relaxed
     n = clav.state.n
     mass = float(clav.state.mass[:n].sum())
     assert clav.fluid.internal_energy() < clavet.REST_TOL * mass * 9.81 * 0.3
@@ -503,7 +503,7 @@ def test_clavet_same_seed_same_result():
 # ------------------------------------------------------------------------------ tilt
 def test_tilt_levels_the_surface_in_the_world():
     """tilt: the tank turns 30 deg through the orientation input; the surface ends level."""
-    sim = Simulator(scene='tilt', fluid_depth=0.16, tilt_time=0.5, **SMALL)
+    sim = Simulator(scene='tilt_pbf', fluid_depth=0.16, tilt_time=0.5, **SMALL)
     sim.run(0.4)
     assert quat_to_axis_angle(sim.tank.orientation)[0] == 0.0
     sim.run(5.1)
@@ -518,7 +518,7 @@ def test_tilt_levels_the_surface_in_the_world():
 
 # ------------------------------------------------------------------------------ dam break
 def dam_run(model: str, seed: int = 0, duration: float = 0.5) -> tuple[Simulator, list[dict]]:
-    scene = 'dam_break' if model == 'pbf' else 'dam_break_clavet'
+    scene = 'dam_break_pbf' if model == 'pbf' else 'dam_break_clavet'
     sim = Simulator(scene=scene, seed=seed, **DAM)
     out = [sim.metrics()]
     for _ in range(int(round(duration / 0.05))):
@@ -559,7 +559,7 @@ def test_dam_break_same_seed_same_result():
 
 
 # ------------------------------------------------------------------------------ pour
-@pytest.mark.parametrize('scene', ['pour', 'pour_clavet'])
+@pytest.mark.parametrize('scene', ['pour', 'pour_pbf', 'pour_clavet'])
 def test_pour_fills_the_tank(scene):
     """The nozzle emits discs one spacing apart and the water collects inside the tank."""
     sim = Simulator(scene=scene, **SMALL, emit_position=(0.0, 0.0, 0.1),
@@ -657,7 +657,7 @@ def test_surface_fit_of_a_known_plane():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize('scene', ['dam_break', 'tilt', 'pour', 'dam_break_clavet',
+@pytest.mark.parametrize('scene', ['dam_break_pbf', 'tilt_pbf', 'pour_pbf', 'dam_break_clavet',
                                    'tilt_clavet', 'pour_clavet'])
 def test_default_scenes_run(scene):
     """The default-size scenes run a few seconds and stay sane."""
@@ -699,7 +699,7 @@ def test_pbf_iterates_a_released_deep_column_down_to_max_error():
     and sprays); pbf_max_iterations lets a substep go on until the mean is <= pbf_max_error."""
 
     def first_ticks(**kw):
-        sim = Simulator(scene='dam_break', radius=0.005313, max_particles=30000, **kw)
+        sim = Simulator(scene='dam_break_pbf', radius=0.005313, max_particles=30000, **kw)
         errors, iterations = [], []
         for _ in range(4):
             sim.step()
@@ -715,7 +715,7 @@ def test_pbf_iterates_a_released_deep_column_down_to_max_error():
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason='needs 2 Numba threads')
-@pytest.mark.parametrize('scene', ['dam_break', 'tilt'])
+@pytest.mark.parametrize('scene', ['dam_break_pbf', 'tilt_pbf'])
 def test_pbf_same_bits_at_one_and_two_threads(scene):
     """A pbf run gives the same positions and velocities, bit for bit, on 1 and 2 threads
     (every pair pass sums each row in one fixed order, whatever the threads)."""

@@ -282,7 +282,7 @@ def test_fluid_scene_publishes_like_ball_scenes(ros, start_node):
     assert len(np.unique(rgb, axis=0)) > 1  # coloured by depth, not one flat colour
     s = spheres[-1]
     assert s.type == s.SPHERE_LIST and len(s.points) == c.width  # one radius: one marker
-    assert s.scale.x == pytest.approx(2 * 0.025)  # true diameter (tilt: radius 2.5 cm)
+    assert s.scale.x == pytest.approx(2 * 0.0125)  # true diameter (tilt: radius 1.25 cm)
 
 
 def test_recording_shows_in_diagnostics(ros, start_node, tmp_path):

@@ -70,7 +70,7 @@ def test_pbf_keeps_the_state_rows_and_is_deterministic():
     by far less than a spacing), and the same run gives the same bits."""
     runs = []
     for _ in range(2):
-        sim = Simulator(scene='tilt', tank_size=(0.4, 0.4, 0.4), radius=0.02, tilt_time=100.0)
+        sim = Simulator(scene='tilt_pbf', tank_size=(0.4, 0.4, 0.4), radius=0.02, tilt_time=100.0)
         n = sim.state.n
         before = sim.state.pos[:n].copy()
         for _ in range(3):

@@ -281,6 +281,8 @@ def coerce(spec: ParamSpec, value: Any) -> Any:
 # Scene name -> its overrides of the defaults. scenes.register fills it, and the package's
 # __init__ imports the scenes, so config itself imports nothing else of the package.
 SCENE_DEFAULTS: dict[str, dict[str, Any]] = {}
+# Former scene names -> today's (filled by the scenes), named in the error for an old name.
+RENAMED_SCENES: dict[str, str] = {}
 
 
 def make_config(values: dict[str, Any] | None = None, *, apply_scene: bool = True) -> Config:
@@ -303,6 +305,10 @@ def make_config(values: dict[str, Any] | None = None, *, apply_scene: bool = Tru
             s.name for s in SPECS)
         raise ConfigError(msg)
     scene = str(values.get('scene', SPEC_BY_NAME['scene'].default))
+    if scene in RENAMED_SCENES:
+        msg = (f'scene={scene!r} is now called {RENAMED_SCENES[scene]!r} (flip is the default '
+               "water model; pbf's scenes end in _pbf)")
+        raise ConfigError(msg)
     if scene not in SCENE_DEFAULTS:
         msg = f'scene={scene!r} is invalid: expected one of {", ".join(SCENE_DEFAULTS)}'
         raise ConfigError(msg)

@@ -14,7 +14,9 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
                                 QosTime)
 
 NODE_NAME = 'water_tank_sim'
-FORMAT = 'water_tank_sim.bag/1'  # version of the events / config payloads
+FORMAT = 'water_tank_sim.bag/2'  # version of the events / config payloads
+# Format 1: the same payloads, but the water scenes were named for pbf (scenes.water.BAG1_NAMES).
+FORMAT_1 = 'water_tank_sim.bag/1'
 CUSTOM_DATA_KEY = 'water_tank_sim.config'  # metadata.yaml custom_data key of the config JSON
 # RMW_DURATION_INFINITE as ros2 bag writes it (deadline, lifespan, lease duration).
 INFINITE = QosTime(sec=9223372036, nsec=854775807)
@@ -126,7 +128,7 @@ def qualify(key: str, namespace: str = '/', node: str = NODE_NAME) -> str:
     return f'{ns}/{key}'
 
 
-__all__ = ['CONFIG', 'CUSTOM_DATA_KEY', 'EVENTS', 'EVENT_KINDS', 'FORMAT', 'INPUTS',
+__all__ = ['CONFIG', 'CUSTOM_DATA_KEY', 'EVENTS', 'EVENT_KINDS', 'FORMAT', 'FORMAT_1', 'INPUTS',
            'INPUT_KINDS', 'KIND_TOPIC', 'NODE_NAME', 'OUTPUTS', 'QOS_CLOCK', 'QOS_DEFAULT',
            'QOS_EVENTS', 'QOS_INPUT', 'QOS_LATCHED', 'SERVICE_KINDS', 'TOPICS', 'TOPIC_BY_KEY',
            'QosSpec', 'TopicSpec', 'qualify']

@@ -24,10 +24,11 @@ from .. import outputs
 from ..config import make_config
 from ..errors import ConfigError
 from ..node_params import parse_cloud_fields
+from ..scenes.water import BAG1_NAMES
 from ..simulator import Simulator
 from .errors import ResimError
 from .info import deserialize, open_bag, read_events, read_payload
-from .layout import EVENT_KINDS, KIND_TOPIC
+from .layout import EVENT_KINDS, FORMAT_1, KIND_TOPIC
 from .record import HeadlessRecorder, RunClock
 from .writer import METADATA, load_metadata
 
@@ -141,6 +142,14 @@ def _compare(expected: Any, recorded: Any, tol: float) -> tuple[bool, str, float
     return same, '' if same else f'max position difference {diff:.3g} m > {tol:g} m', diff
 
 
+def _today(values: dict[str, Any], fmt: str | None) -> dict[str, Any]:
+    """A recorded configuration with a format-1 bag's scene name mapped to today's."""
+    scene = values.get('scene')
+    if fmt == FORMAT_1 and scene in BAG1_NAMES:
+        return {**values, 'scene': BAG1_NAMES[scene]}
+    return values
+
+
 class _Run:
     """One re-simulation: the simulator, the events still to apply, the recorded clouds."""
 
@@ -149,8 +158,9 @@ class _Run:
                  out: str | Path | None, max_report: int) -> None:
         self.path = path
         self.types = ma.rosbags_types()
+        self.format = payload.get('format')
         try:
-            cfg = make_config(payload['config'], apply_scene=False)
+            cfg = make_config(_today(payload['config'], self.format), apply_scene=False)
         except ConfigError as exc:
             msg = f'{path}: the recorded configuration is not valid here: {exc}'
             raise ResimError(msg) from None
@@ -205,7 +215,7 @@ class _Run:
             if rec is not None:
                 rec.after_tick(stepped=False)
         elif kind == 'config':
-            cfg = make_config(ev['config'], apply_scene=False)
+            cfg = make_config(_today(ev['config'], self.format), apply_scene=False)
             if rec is not None:
                 rec.record_config(cfg, ev['live'])
             if ev['live']:

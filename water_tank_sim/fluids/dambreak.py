@@ -124,8 +124,8 @@ def record(sim: Simulator, duration: float) -> dict[str, Any]:
 
 def dam_break(model: str = 'pbf', radius: float | None = None, duration: float | None = None,
               **overrides: Any) -> dict[str, Any]:
-    """Run scene dam_break (pbf) or dam_break_clavet from its lattice and compare it with
-    Martin & Moyce.
+    """Run scene dam_break (flip), dam_break_pbf or dam_break_clavet from its lattice and
+    compare it with Martin & Moyce.
 
     Args:
         model: 'pbf' or 'clavet'; radius [m] (None: the scene's); duration [s] (None: the
@@ -143,8 +143,8 @@ def dam_break(model: str = 'pbf', radius: float | None = None, duration: float |
     from ..config import make_config
     from ..simulator import Simulator
 
-    scene = {'pbf': 'dam_break', 'clavet': 'dam_break_clavet',
-             'flip': 'dam_break_flip'}.get(model, model)
+    scene = {'pbf': 'dam_break_pbf', 'clavet': 'dam_break_clavet',
+             'flip': 'dam_break'}.get(model, model)
     values = {'scene': scene, **overrides}
     if radius is not None:
         values['radius'] = radius

@@ -126,8 +126,9 @@ def water_depth(sim: Simulator) -> float:
 
 
 def slosh_config(model: str = 'pbf', radius: float = 0.025, **overrides: Any) -> dict[str, Any]:
-    """The configuration values of a sloshing run (scene `slosh` or `slosh_clavet`)."""
-    scene = {'pbf': 'slosh', 'clavet': 'slosh_clavet', 'flip': 'slosh_flip'}.get(model)
+    """The configuration values of a sloshing run (scene `slosh`, `slosh_pbf` or
+    `slosh_clavet`)."""
+    scene = {'pbf': 'slosh_pbf', 'clavet': 'slosh_clavet', 'flip': 'slosh'}.get(model)
     if scene is None:
         msg = f"sloshing: model {model!r} is unknown; expected 'pbf', 'clavet' or 'flip'"
         raise ConfigError(msg)

@@ -1,5 +1,5 @@
-"""The water scenes: dam_break, tilt and pour with pbf and clavet (``*_clavet``); flip
-(``*_flip``) has dam_break, tilt and slosh."""
+"""The water scenes: dam_break, tilt, pour and slosh with flip (the default water model,
+no suffix), pbf (``*_pbf``) and clavet (``*_clavet``)."""
 
 # Every scene places water as a simple cubic lattice of spacing d = 2 r: as many whole d^3
 # cells as fit in the water region, the first centres r from the walls, so the volume is
@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..config import RENAMED_SCENES
 from ..errors import ConfigError
 from ..fluids import measures
 from ..fluids.measures import tank_com
@@ -167,10 +168,11 @@ _COMMON: dict[str, Any] = {'spawn_jitter': 0.02}
 # FLIP's substeps come from its grid CFL rule (flip.FLIP.max_substep): 1 is only a floor.
 _MODEL: dict[str, dict[str, Any]] = {'pbf': {'substeps': 2}, 'clavet': {'substeps': 8},
                                      'flip': {'substeps': 1}}
-# The scenes each model has (flip: box tanks only, and no emitter scene yet).
-_FLIP_SCENES = ('dam_break', 'tilt')
-# Per scene and model: tilt_flip with 16,000 particles (a 40 x 40 x 10 lattice), which flip
-# keeps at 60 Hz on 2 cores with room to spare (18,490 at 0.92-1.1x; docs/perf/water.md).
+# Scene names per model: flip's have no suffix (it damps sloshing least and is the fastest of
+# the three at 20k; box tanks only), pbf and clavet are the particle-only models.
+MODEL_SUFFIX = {'flip': '', 'pbf': '_pbf', 'clavet': '_clavet'}
+# Per scene and model: tilt (flip) with 16,000 particles (a 40 x 40 x 10 lattice), which flip
+# keeps at 60 Hz on 2 cores (18,490 at 0.92-1.1x; docs/perf/water.md).
 _SCENE_MODEL: dict[tuple[str, str], dict[str, Any]] = {('tilt', 'flip'): {'radius': 0.0125}}
 
 # Defaults: spacings 2 r that divide the water region exactly, a few thousand particles
@@ -195,9 +197,7 @@ _SCENES: dict[str, tuple[str, dict[str, Any], Any, Any]] = {
 }
 
 for _name, (_desc, _over, _populate, _event) in _SCENES.items():
-    for _model, _suffix in (('pbf', ''), ('clavet', '_clavet'), ('flip', '_flip')):
-        if _model == 'flip' and _name not in _FLIP_SCENES:
-            continue
+    for _model, _suffix in MODEL_SUFFIX.items():
         register(Scene(
             name=_name + _suffix,
             description=f'{_desc} [{_model}]',
@@ -208,8 +208,14 @@ for _name, (_desc, _over, _populate, _event) in _SCENES.items():
             on_tick=_event,
         ))
 
-for _suffix in ('', '_clavet', '_flip'):
+for _suffix in MODEL_SUFFIX.values():
     measures.SCENE_MEASURES['dam_break' + _suffix] = dam_measures
+
+# Names of bag format 1 (before flip became the default water model): pbf had no suffix and
+# flip's ended in _flip. Re-simulation maps a format-1 bag's scene through this table.
+BAG1_NAMES = {**{b: b + '_pbf' for b in (*_SCENES, 'slosh')},
+              **{b + '_flip': b for b in (*_SCENES, 'slosh')}}
+RENAMED_SCENES.update({old: new for old, new in BAG1_NAMES.items() if old.endswith('_flip')})
 
 
 # ----------------------------------------------------------------------- slosh (sloshing.py)
@@ -229,7 +235,7 @@ def slosh_measures(model: FluidModel) -> dict[str, Any]:
     return {'com_x_m': float(tank_com(model.ctx)[0])}
 
 
-for _model, _suffix in (('pbf', ''), ('clavet', '_clavet'), ('flip', '_flip')):
+for _model, _suffix in MODEL_SUFFIX.items():
     register(Scene(
         name='slosh' + _suffix,
         description=('still water tilt_angle-tilted about tank y at tilt_time and levelled '
