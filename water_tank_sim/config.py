@@ -144,8 +144,9 @@ SPECS: tuple[ParamSpec, ...] = (
           'the tank exactly)', lo=0.5, hi=8.0),
     _spec('flip_blend', 0.0, 'flip: FLIP fraction of the grid-to-particle transfer (0 = APIC, '
           'Jiang et al. 2015; 0.95-0.99 = FLIP with a PIC blend)', lo=0.0, hi=1.0, live=True),
-    _spec('flip_cfl', 1.0, 'flip: grid CFL number, max travel per substep in cells, counting '
-          'wall speed |v|+|omega|*R (0 = off)', lo=0.0, hi=5.0, live=True),
+    _spec('flip_cfl', 2.0, 'flip: grid CFL number, max travel per substep in cells, counting '
+          'wall speed |v|+|omega|*R (0 = off; above 2 a particle can leave the two face layers '
+          'the velocity is extended into)', lo=0.0, hi=5.0, live=True),
     _spec('flip_drift', 0.5, 'flip: volume-drift correction, the fraction of a cell\'s excess '
           'density over rest removed per substep by a divergence target (0 = off)', lo=0.0,
           hi=2.0, live=True),

@@ -34,7 +34,8 @@
 #      u_p = a (u_p + sum w (u_f - u_f_old)) + (1 - a) sum w u_f, a = flip_blend, and C_p = 0
 #   9. advection through the substep's grid velocity (RK2, midpoint), back to world
 #      coordinates; walls.clamp_inside (never leaves the tank)
-# The substep: grid CFL, dt <= cfg.flip_cfl min(h) / u_max (max_substep).
+# The substep: grid CFL, dt <= cfg.flip_cfl min(h) / u_max (max_substep); at the default 2 a
+# particle stays within the EXTRAPOLATE_LAYERS face layers the velocity is extended into.
 # Physical viscosity (1e-6 m^2/s) is not applied: at these cell sizes it is far below the
 # transfers' own smoothing.
 # Only box tanks (six axis-aligned walls in the tank frame): the grid's faces are the walls.
