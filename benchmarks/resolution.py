@@ -12,7 +12,9 @@
 #     over its 17 points, in units of 2a), primary dam_exp_err = sqrt((front^2 + height^2) / 2);
 #   slosh (fluids/sloshing.py): 1 m cube, 0.25 m deep, 6 deg tilt about y and level;
 #     period_error (fitted damped period / linear theory - 1), damping_ratio (real water: well
-#     under 0.01), primary slosh_err = sqrt((period_error^2 + damping_ratio^2) / 2).
+#     under 0.01), primary slosh_err = sqrt((period_error^2 + damping_ratio^2) / 2); beside
+#     it the first mode alone (sloshing.mode_sloshing: flat water given the mode's velocity,
+#     the tank still), whose fit the third mode the pulse also excites cannot capture.
 # A setting is Pareto-best when no other of its model and case is at most as slow and at most as
 # wrong (primary error) and better in one. The scene default is the scene's radius (slosh:
 # 0.025 m; dam_break: a / d = 8 spacings across the column as the scene's a = 0.2 m, r =
@@ -48,7 +50,8 @@ COLUMNS = {'dam_break': (('dam_exp_err', 'dam'), ('front_exp_err', 'front max'),
                          ('side_excess', 'side walls [2a]')),
            'slosh': (('slosh_err', 'slosh'), ('period_error', 'period err'),
                      ('damping_ratio', 'damping ratio'), ('period_s', 'period [s]'),
-                     ('fit_quality', 'fit R^2'))}
+                     ('fit_quality', 'fit R^2'), ('mode_period_error', 'mode 1 period err'),
+                     ('mode_damping_ratio', 'mode 1 damping'))}
 BUDGETS = (1.0, 3.0, 10.0, 30.0, 100.0)  # [wall s per simulated s] for the pick table
 MAX_SUBSTEPS = 256  # headroom for Clavet's stability floor at the finest radii
 
@@ -140,6 +143,9 @@ def run_setting(s: ResSetting, dam_duration: float | None, slosh_duration: float
         out = sloshing.sloshing(s.model, s.radius, slosh_duration, **s.values())
         out['slosh_err'] = math.sqrt(0.5 * (out['period_error'] ** 2
                                             + out['damping_ratio'] ** 2))
+        mode = sloshing.mode_sloshing(s.model, s.radius, duration=slosh_duration, **s.values())
+        out['mode_period_error'] = mode['period_error']
+        out['mode_damping_ratio'] = mode['damping_ratio']
     rate = make_config({'scene': s.scene}).rate_hz
     row = ResRow(s, particles=out.pop('particles'), steps=out.pop('steps'),
                  sim_s=out.pop('sim_s'), wall_s=out.pop('wall_s'))
@@ -301,7 +307,10 @@ LEGEND = """\
   fitted damped period over linear theory (omega^2 = g k tanh(k h), k = pi / L: 1.398 s) - 1;
   *damping ratio* the fitted zeta (water in a 1 m tank: well under 0.01); *fit R^2* 1 - residual
   over signal variance. Targets (issue 17): period 2 %, damping 0.02 at ~16k particles, 0.05
-  at ~2k."""
+  at ~2k. *mode 1 period err*, *mode 1 damping*: the same fit of the first mode alone
+  (`sloshing.mode_sloshing`: the flat water given the mode's linear-theory velocity, surface
+  amplitude 0.01 m, the tank still, fitted from t = 0), which the pulse's third mode does not
+  disturb; not part of the primary error or the wall time."""
 
 
 # ------------------------------------------------------------------------------ plot

@@ -38,6 +38,8 @@ def test_rows_measure_against_experiment_and_theory(study):
         math.sqrt((dam['front_exp_err'] ** 2 + dam['height_exp_err'] ** 2) / 2))
     slosh = rows[3].errors
     assert slosh['period_theory_s'] == pytest.approx(1.3976, abs=5e-4)
+    # beside the pulse, the first mode alone (mode_sloshing): pbf damps it, as it does the pulse
+    assert 0.05 < slosh['mode_damping_ratio'] < 1 and abs(slosh['mode_period_error']) < 0.5
 
 
 def test_pareto_and_defaults(study):
