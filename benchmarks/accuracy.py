@@ -48,12 +48,13 @@ from water_tank_sim import integrate, walls
 from benchmarks import resolution
 from water_tank_sim.config import SPEC_BY_NAME, make_config
 from water_tank_sim.fluids import measures
+from water_tank_sim.fluids.names import scene_name
 from water_tank_sim.scenes.water import dam_measures
 from water_tank_sim.simulator import Simulator
 
 MODELS = ('balls', 'pbf', 'clavet')
-SCENE = {'balls': 'cube_drop', 'pbf': 'dam_break_pbf', 'clavet': 'dam_break_clavet'}
-REST_SCENE = {'pbf': 'tilt_pbf', 'clavet': 'tilt_clavet'}
+SCENE = {'balls': 'cube_drop', **{m: scene_name('dam_break', m) for m in ('pbf', 'clavet')}}
+REST_SCENE = {m: scene_name('tilt', m) for m in ('pbf', 'clavet')}
 # The fluid test sizes (as in test_fluids): a small dam break and still water in a small cube.
 DAM = {'tank_size': (0.6, 0.12, 0.3), 'radius': 0.0075, 'dam_width': 0.12}
 STILL = {'tank_size': (0.4, 0.4, 0.4), 'radius': 0.02, 'fluid_depth': 0.2, 'tilt_time': 1000.0}

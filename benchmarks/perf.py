@@ -46,6 +46,7 @@ import numpy as np
 
 from water_tank_sim import octree, scenes
 from water_tank_sim.config import make_config
+from water_tank_sim.fluids.names import MODEL_SUFFIX, scene_name
 from water_tank_sim.simulator import Simulator
 from benchmarks import peers
 
@@ -158,7 +159,7 @@ def _ball_sim(n: int, state: str = 'landing') -> Simulator:
 
 def model_scene(base: str, model: str) -> str:
     """The scene ``base`` with ``model``'s water (flip: ``base``; others ``base_<model>``)."""
-    return base if model == 'flip' else f'{base}_{model}'
+    return scene_name(base, model) if model in MODEL_SUFFIX else f'{base}_{model}'
 
 
 def _dam_scene(model: str) -> str:

@@ -30,13 +30,11 @@ from typing import Any
 
 from water_tank_sim.config import make_config
 from water_tank_sim.fluids import dambreak, sloshing
+from water_tank_sim.fluids.names import scene_name
 
 MODELS = ('pbf', 'clavet', 'flip')
 CASES = ('dam_break', 'slosh')
-SCENE = {('pbf', 'dam_break'): 'dam_break_pbf', ('clavet', 'dam_break'): 'dam_break_clavet',
-         ('flip', 'dam_break'): 'dam_break',
-         ('pbf', 'slosh'): 'slosh_pbf', ('clavet', 'slosh'): 'slosh_clavet',
-         ('flip', 'slosh'): 'slosh'}
+SCENE = {(m, c): scene_name(c, m) for m in MODELS for c in CASES}
 DAM = {'tank_size': (0.6, 0.12, 0.3), 'dam_width': 0.12}
 SLOSH = {'tilt_time': 0.2}  # the tilt early: the lattice starts at rest
 PRIMARY = {'dam_break': 'dam_exp_err', 'slosh': 'slosh_err'}

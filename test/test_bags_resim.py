@@ -70,7 +70,7 @@ def test_a_bag_without_configuration_is_refused(tmp_path):
         resim(tmp_path / 'other')
 
 
-def test_a_format_1_bag_resims_under_its_scenes_new_names(tmp_path, capsys):
+def test_a_format_1_bag_resims_under_its_scenes_new_names(tmp_path):
     """Bags of format 1 named pbf's scenes without a suffix (`tilt` was today's `tilt_pbf`):
     resim maps the name and reproduces the run byte for byte (unmapped, `tilt` would be flip);
     an old `*_flip` name typed today is refused with its new name."""

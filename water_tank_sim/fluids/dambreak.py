@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..scenes.water import dam_measures
+from .names import MODEL_SUFFIX, scene_name
 
 if TYPE_CHECKING:
     from ..simulator import Simulator
@@ -143,8 +144,7 @@ def dam_break(model: str = 'pbf', radius: float | None = None, duration: float |
     from ..config import make_config
     from ..simulator import Simulator
 
-    scene = {'pbf': 'dam_break_pbf', 'clavet': 'dam_break_clavet',
-             'flip': 'dam_break'}.get(model, model)
+    scene = scene_name('dam_break', model) if model in MODEL_SUFFIX else model
     values = {'scene': scene, **overrides}
     if radius is not None:
         values['radius'] = radius

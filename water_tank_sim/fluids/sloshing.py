@@ -31,6 +31,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..scenes.water import SLOSH_HOLD
 from .measures import tank_com
+from .names import MODEL_SUFFIX, scene_name
 
 if TYPE_CHECKING:
     from ..simulator import Simulator
@@ -128,11 +129,10 @@ def water_depth(sim: Simulator) -> float:
 def slosh_config(model: str = 'pbf', radius: float = 0.025, **overrides: Any) -> dict[str, Any]:
     """The configuration values of a sloshing run (scene `slosh`, `slosh_pbf` or
     `slosh_clavet`)."""
-    scene = {'pbf': 'slosh_pbf', 'clavet': 'slosh_clavet', 'flip': 'slosh'}.get(model)
-    if scene is None:
+    if model not in MODEL_SUFFIX:
         msg = f"sloshing: model {model!r} is unknown; expected 'pbf', 'clavet' or 'flip'"
         raise ConfigError(msg)
-    return {'scene': scene, 'radius': radius, **overrides}
+    return {'scene': scene_name('slosh', model), 'radius': radius, **overrides}
 
 
 def record(sim: Simulator, duration: float) -> dict[str, Any]:

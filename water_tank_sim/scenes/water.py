@@ -18,6 +18,7 @@ from ..config import RENAMED_SCENES
 from ..errors import ConfigError
 from ..fluids import measures
 from ..fluids.measures import tank_com
+from ..fluids.names import MODEL_SUFFIX, scene_name
 from ..quaternion import quat_from_axis_angle
 from .base import Scene, register
 
@@ -168,9 +169,6 @@ _COMMON: dict[str, Any] = {'spawn_jitter': 0.02}
 # FLIP's substeps come from its grid CFL rule (flip.FLIP.max_substep): 1 is only a floor.
 _MODEL: dict[str, dict[str, Any]] = {'pbf': {'substeps': 2}, 'clavet': {'substeps': 8},
                                      'flip': {'substeps': 1}}
-# Scene names per model: flip's have no suffix (it damps sloshing least and is the fastest of
-# the three at 20k; box tanks only), pbf and clavet are the particle-only models.
-MODEL_SUFFIX = {'flip': '', 'pbf': '_pbf', 'clavet': '_clavet'}
 # Per scene and model: tilt (flip) with 16,000 particles (a 40 x 40 x 10 lattice), which flip
 # keeps at 60 Hz on 2 cores (18,490 at 0.92-1.1x; docs/perf/water.md).
 _SCENE_MODEL: dict[tuple[str, str], dict[str, Any]] = {('tilt', 'flip'): {'radius': 0.0125}}
@@ -213,8 +211,8 @@ for _suffix in MODEL_SUFFIX.values():
 
 # Names of bag format 1 (before flip became the default water model): pbf had no suffix and
 # flip's ended in _flip. Re-simulation maps a format-1 bag's scene through this table.
-BAG1_NAMES = {**{b: b + '_pbf' for b in (*_SCENES, 'slosh')},
-              **{b + '_flip': b for b in (*_SCENES, 'slosh')}}
+BAG1_NAMES = {**{b: scene_name(b, 'pbf') for b in (*_SCENES, 'slosh')},
+              **{b + '_flip': scene_name(b, 'flip') for b in ('dam_break', 'tilt', 'slosh')}}
 RENAMED_SCENES.update({old: new for old, new in BAG1_NAMES.items() if old.endswith('_flip')})
 
 
