@@ -1,4 +1,4 @@
-"""Accuracy benchmark: error against run time (work-precision) for balls, pbf and clavet."""
+"""Accuracy benchmark: error against run time (work-precision) for balls, pbf, clavet and flip."""
 
 # For each model the cost knobs are swept and every setting is run headless; each row reports
 # the wall time per simulated second and the errors of that setting against a stated reference
@@ -7,10 +7,12 @@
 # Knobs. balls: substeps x iterations; pbf: substeps x pbf_iterations; clavet: substeps, with
 # fluid_stiffness fixed (its sound speed is a property of the fluid, so it has a stability floor
 # of substeps per tick, min_substeps; settings below it would repeat the floor's run and are not
-# swept). The grid runs with the CFL rule on (cfl = 0.4, the default: substeps is a floor that
-# fast motion raises); the series 'cfl_off' sets cfl = 0, so substeps is exactly the substeps
-# per tick (the raw time step, and the push test: every row records whether each of its runs
-# stayed finite and contained after every tick).
+# swept); flip: substeps (its grid CFL rule, flip_cfl cells a substep, raises them where the
+# flow is fast). The grid runs with the CFL rule on (balls: cfl = 0.4; fluids: fluid_cfl and
+# the model's own rule, the defaults: substeps is a floor that fast motion raises); the series
+# 'cfl_off' sets cfl = fluid_cfl = 0, so substeps is exactly the substeps per tick (the raw
+# time step, and the push test: every row records whether each of its runs stayed finite and
+# contained after every tick).
 #
 # References. Balls: analytic results (free fall, e^2 per bounce, momentum and energy
 # conservation), and for the statistics of the chaotic cube_drop the run at the reference
@@ -52,9 +54,10 @@ from water_tank_sim.fluids.names import scene_name
 from water_tank_sim.scenes.water import dam_measures
 from water_tank_sim.simulator import Simulator
 
-MODELS = ('balls', 'pbf', 'clavet')
-SCENE = {'balls': 'cube_drop', **{m: scene_name('dam_break', m) for m in ('pbf', 'clavet')}}
-REST_SCENE = {m: scene_name('tilt', m) for m in ('pbf', 'clavet')}
+MODELS = ('balls', 'pbf', 'clavet', 'flip')
+FLUIDS = MODELS[1:]
+SCENE = {'balls': 'cube_drop', **{m: scene_name('dam_break', m) for m in FLUIDS}}
+REST_SCENE = {m: scene_name('tilt', m) for m in FLUIDS}
 # The fluid test sizes (as in test_fluids): a small dam break and still water in a small cube.
 DAM = {'tank_size': (0.6, 0.12, 0.3), 'radius': 0.0075, 'dam_width': 0.12}
 STILL = {'tank_size': (0.4, 0.4, 0.4), 'radius': 0.02, 'fluid_depth': 0.2, 'tilt_time': 1000.0}
@@ -64,7 +67,7 @@ FLOOR_ERROR = 1e-17  # errors are drawn at least this large on the log axis
 # The errors whose convergence tables (substeps x iterations) the report prints, after PRIMARY.
 CONVERGENCE = {'balls': ('com_err_m',),
                'pbf': ('dam_err_rel', 'rest_density_error_mean', 'start_speed_m_s'),
-               'clavet': ('dam_err_rel',)}
+               'clavet': ('dam_err_rel',), 'flip': ('dam_err_rel', 'rest_density_error_mean')}
 VS_REFERENCE = ('com_err_m', 'ke_err_rel', 'profile_err', 'front_err_rel', 'height_err_rel',
                 'dam_err_rel')  # the errors measured against the reference run
 GATE_RELAX_ITER = 5000  # pbf: passes allowed to relax the gate column (PBF.relax)
@@ -72,15 +75,18 @@ PERTURBATION = 1e-3  # noise-floor run: the dam column moved by this many spacin
 # The error each model's Pareto marking and plot use: for both fluids the dam_break against the
 # reference setting (it converges with the time step; before issue #6 PBF's did not and PBF was
 # ranked by its density error, still reported as its second error).
-PRIMARY = {'balls': 'gas_energy_drift_rel', 'pbf': 'dam_err_rel', 'clavet': 'dam_err_rel'}
+PRIMARY = {'balls': 'gas_energy_drift_rel', 'pbf': 'dam_err_rel', 'clavet': 'dam_err_rel',
+           'flip': 'dam_err_rel'}
 # The errors the Pareto marking ranks by, with the wall time: the primary and a second one.
 RANK_KEYS = {'balls': ('gas_energy_drift_rel', 'com_err_m'),
              'pbf': ('dam_err_rel', 'density_error_rel'),
-             'clavet': ('dam_err_rel', 'density_error_rel')}
+             'clavet': ('dam_err_rel', 'density_error_rel'),
+             'flip': ('dam_err_rel', 'density_error_rel')}
 PRIMARY_TEXT = {
     'balls': '|E(T)/E0 - 1|, elastic gas without gravity (analytic: E conserved)',
     'pbf': 'dam_break front + column height vs reference [a]',
     'clavet': 'dam_break front + column height vs reference [a]',
+    'flip': 'dam_break front + column height vs reference [a]',
 }
 
 
@@ -89,9 +95,11 @@ class Setting:
     """One point of a sweep.
 
     Attributes:
-        model: 'balls', 'pbf' or 'clavet'; series: 'grid', 'cfl_off', 'reference' or 'seed'.
+        model: 'balls', 'pbf', 'clavet' or 'flip'; series: 'grid', 'cfl_off', 'reference' or
+            'seed'.
         substeps: cfg.substeps; iterations: cfg.iterations (balls) or cfg.pbf_iterations (pbf),
-            None for clavet; cfl: cfg.cfl; seed: cfg.seed.
+            None for clavet and flip; cfl: cfg.cfl (0: for a fluid also cfg.fluid_cfl, the CFL
+            rule off); seed: cfg.seed.
     """
 
     model: str
@@ -114,12 +122,14 @@ class Setting:
                                'max_substeps': max(64, 2 * self.substeps)}
         if self.iterations is not None:
             out['iterations' if self.model == 'balls' else 'pbf_iterations'] = self.iterations
+        if self.cfl <= 0.0 and self.model != 'balls':
+            out['fluid_cfl'] = 0.0  # a fluid's substeps follow fluid_cfl, not cfl
         return out
 
     def is_default(self) -> bool:
         """True when this is the scene default (substeps, iterations, cfl, seed)."""
         cfg = make_config({'scene': SCENE[self.model]})
-        it = {'balls': cfg.iterations, 'pbf': cfg.pbf_iterations, 'clavet': None}[self.model]
+        it = {'balls': cfg.iterations, 'pbf': cfg.pbf_iterations}.get(self.model)
         # clavet runs at least its stability floor: a default below it is the floor's row
         subs = max(cfg.substeps, clavet_floor()) if self.model == 'clavet' else cfg.substeps
         return (self.series == 'grid' and self.substeps == subs
@@ -197,6 +207,7 @@ def full_plan() -> Plan:
                         (1, 2, 4, 8, 16), 8),
         'pbf': _sweep('pbf', (1, 2, 4, 8, 16), (1, 2, 4, 8), (32, 16), (1, 2, 4, 8, 16), 4),
         'clavet': _sweep('clavet', csubs, (None,), (cref, None), coff),
+        'flip': _sweep('flip', (1, 2, 4, 8, 16), (None,), (64, None), (1, 2, 4, 8, 16)),
     }, resolution=res)
 
 
@@ -214,6 +225,7 @@ def quick_plan() -> Plan:
         'balls': _sweep('balls', (1, 4, 16), (1, 8), (64, 32), seed_row=False),
         'pbf': _sweep('pbf', (1, 4, 16), (1, 4), (16, 8), seed_row=False),
         'clavet': _sweep('clavet', csubs[:1], (None,), (csubs[-1], None), seed_row=False),
+        'flip': _sweep('flip', (1, 4), (None,), (16, None), seed_row=False),
     }, balls_duration=1.0, dam_duration=0.4, settle_duration=0.5, rest_duration=0.5,
         repeats=1, name='quick', resolution=res, slosh_duration=2.0,
         dam_exp_duration=4.0 * math.sqrt(DAM['dam_width'] / 9.81))
@@ -336,11 +348,26 @@ def _timed_run(sim: Simulator, duration: float, trace: Trace, fluid: bool) -> _R
         if (k + 1) % every == 0 or (k == ticks - 1 and not trace.profiles):
             trace.profiles.append(_profile(sim, width))
             if fluid:
-                rho, band = sim.fluid.measure_density()
-                err = measures.density_errors(rho, band, sim.fluid.rho0)
-                trace.density_mean.append(err['density_error_mean'])
-                trace.density_max.append(err['density_error_max'])
+                mean, worst = density_error(sim)
+                trace.density_mean.append(mean)
+                trace.density_max.append(worst)
     return run
+
+
+def density_error(sim: Simulator) -> tuple[float, float]:
+    """(mean, max) density error of the water against rho0 (measures.density_errors).
+
+    pbf and clavet: the SPH sum at the particles, surface band excluded. flip: its cells'
+    density (the particles' trilinear weight at the fluid cell centres over its rest value,
+    what its projection holds at rho0): its particles are not kept evenly spaced, so their
+    SPH sum measures how they bunch within a cell, not the water's density.
+    """
+    fluid = sim.fluid
+    if fluid.name == 'flip':
+        return float(fluid.last_error[0]), float(fluid.last_error[1])
+    rho, band = fluid.measure_density()
+    err = measures.density_errors(rho, band, fluid.rho0)
+    return err['density_error_mean'], err['density_error_max']
 
 
 def _rms(x: np.ndarray) -> float:
@@ -525,10 +552,9 @@ def run_fluid(setting: Setting, plan: Plan, column: np.ndarray | None = None
     sim = _sim(REST_SCENE[setting.model], setting, **STILL)
     _settle(sim, plan.settle_duration, row)
     _stepped(sim, int(round(plan.rest_duration * sim.cfg.rate_hz)), row)
-    rho, band = sim.fluid.measure_density()
-    err = measures.density_errors(rho, band, sim.fluid.rho0)
-    row.errors['rest_density_error_mean'] = err['density_error_mean']
-    row.errors['rest_density_error_max'] = err['density_error_max']
+    mean, worst = density_error(sim)
+    row.errors['rest_density_error_mean'] = mean
+    row.errors['rest_density_error_max'] = worst
     prof = measures.depth_profile(sim.fluid, bins=4)
     rho0g = sim.fluid.rho0 * sim.cfg.gravity
     if len(prof['depth_m']):
@@ -585,7 +611,7 @@ def _finish(row: Row, run: _Run, plan: Plan, again: Callable[[], Simulator]) -> 
 def warm_up(models: tuple[str, ...] = MODELS) -> None:
     """Compile / load every kernel the benchmark uses, so no timed run pays for it."""
     for model in models:
-        s = Setting(model, 'grid', 1, None if model == 'clavet' else 1)
+        s = Setting(model, 'grid', 1, 1 if model in ('balls', 'pbf') else None)
         plan = Plan({}, balls_duration=2 / 60, dam_duration=SAMPLE_EVERY,
                     settle_duration=1 / 60, rest_duration=1 / 60, repeats=1)
         if model == 'balls':
@@ -698,7 +724,7 @@ COLUMNS = {
             'rest rho max'), ('hydrostatic_err_rel', 'hydrostatic'),
             ('start_speed_m_s', 'start [m/s]')),
 }
-COLUMNS['clavet'] = COLUMNS['pbf']
+COLUMNS['clavet'] = COLUMNS['flip'] = COLUMNS['pbf']
 
 
 def _fmt(x: float | None) -> str:
@@ -791,6 +817,11 @@ def _model_note(model: str, plan: Plan) -> str:
         note += (f' Clavet needs at least {clavet_floor()} substeps per tick for stability '
                  f'({c}min_substeps); a smaller `substeps` (the scene default is '
                  f'{sim.cfg.substeps}) runs at that floor, so the floor\'s row is the default.')
+    if model == 'flip':
+        note += (' flip\'s substeps are a floor under its grid CFL rule (flip_cfl cells a '
+                 'substep); its density columns are its cells\' density (the measure its '
+                 'projection holds at rho0), not the SPH sum at its particles, which are not kept '
+                 'evenly spaced (accuracy.density_error).')
     return note
 
 
@@ -860,7 +891,8 @@ LEGEND = """\
   sqrt((front^2 + height^2) / 2) (the fluids' primary error); *COM*, *KE*, *profile* as for the
   balls (the flow after the wall impact is chaotic); *dam rho mean / max* the time mean of the
   mean and the worst max density error against rho0 (fluids/measures.py convention, every
-  0.1 s). Its wall time is the fluids' cost axis.
+  0.1 s; flip: its cells' density, see the flip section). Its wall time is the fluids' cost
+  axis.
 - Fluids, still water (0.4 m cube, 0.2 m deep, 500 particles) after settling: *rest rho mean /
   max* density error against rho0; *hydrostatic* max over 4 depth bins |p - rho0 g depth| /
   (rho0 g D) of the model's pressure output against the hydrostatic profile. *rho* = the
@@ -1004,7 +1036,7 @@ def main(argv: list[str] | None = None) -> int:
     finite and contained, 1 otherwise (the resolution study reports, it does not fail)."""
     parser = argparse.ArgumentParser(prog='water-tank bench accuracy',
                                      description='Work-precision report: error against run '
-                                     'time for balls, pbf and clavet.')
+                                     'time for balls, pbf, clavet and flip.')
     parser.add_argument('--quick', action='store_true', help='a subset (under two minutes)')
     parser.add_argument('--out', default='accuracy', type=Path,
                         help='directory for accuracy.csv, .png and .md (default: ./accuracy)')

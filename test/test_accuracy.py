@@ -20,6 +20,8 @@ TINY = accuracy.Plan({
             accuracy.Setting('pbf', 'grid', 1, 1)),
     'clavet': (accuracy.Setting('clavet', 'reference', 2 * accuracy.clavet_floor(), None),
                accuracy.Setting('clavet', 'grid', accuracy.clavet_floor(), None)),
+    'flip': (accuracy.Setting('flip', 'reference', 4, None),
+             accuracy.Setting('flip', 'cfl_off', 1, None, cfl=0.0)),
 }, balls_duration=0.1, dam_duration=0.1, settle_duration=0.05, rest_duration=0.05, name='tiny')
 
 
@@ -53,7 +55,8 @@ def test_pareto_ignores_non_finite_points():
 def test_tiny_sweep_measures_are_finite_and_sane(report):
     """Every row ran finite and contained; analytic ball errors are at round-off or small."""
     rows, _ = report
-    assert [r.setting.model for r in rows] == ['balls'] * 3 + ['pbf'] * 2 + ['clavet'] * 2
+    assert [r.setting.model for r in rows] == (['balls'] * 3 + ['pbf'] * 2 + ['clavet'] * 2
+                                               + ['flip'] * 2)
     for r in rows:
         assert r.ok, r.setting
         assert r.wall_s > 0 and r.steps >= r.ticks > 0
@@ -67,8 +70,11 @@ def test_tiny_sweep_measures_are_finite_and_sane(report):
     for r in rows[3:]:
         assert 0.0 <= r.errors['rest_density_error_mean'] < 0.1
         assert r.errors['dam_err_rel'] >= 0.0
+    # cfl 0: exactly the substeps asked for, every tick (a fluid's CFL rule is fluid_cfl)
+    for r in (rows[2], rows[8]):
+        assert r.setting.series == 'cfl_off' and r.steps == r.ticks * r.setting.substeps
     # a reference compared with itself has no error
-    for i in (0, 3, 5):
+    for i in (0, 3, 5, 7):
         assert rows[i].errors['com_err_m'] == 0.0
 
 
@@ -78,7 +84,7 @@ def test_pareto_marking_per_model(report):
     rows, _ = report
     for model in accuracy.MODELS:
         assert any(r.pareto for r in rows if r.setting.model == model)
-    for i in (0, 3, 5):
+    for i in (0, 3, 5, 7):
         assert not accuracy.ranked(rows[i]) and not rows[i].pareto
 
 
@@ -117,3 +123,17 @@ def test_main_writes_the_report(tmp_path, monkeypatch):
     monkeypatch.setattr(accuracy, 'quick_plan', lambda: small)
     assert accuracy.main(['--quick', '--out', str(tmp_path)]) == 0
     assert (tmp_path / 'accuracy.csv').exists() and (tmp_path / 'accuracy.md').exists()
+
+
+@pytest.mark.parametrize('model', accuracy.FLUIDS)
+def test_cfl_off_is_off_for_fluids(model):
+    """A fluid's cfl_off setting takes exactly its substeps however fast the water moves (the
+    fluids' CFL rule is fluid_cfl, not the balls' cfl); its grid setting adds substeps."""
+    fast = {}
+    for series, cfl in (('cfl_off', 0.0), ('grid', accuracy.SPEC_BY_NAME['cfl'].default)):
+        s = accuracy.Setting(model, series, 1, 2 if model == 'pbf' else None, cfl=cfl)
+        sim = accuracy._sim(accuracy.SCENE[model], s, **accuracy.DAM)
+        sim.state.vel[:sim.state.n] = (50.0, 0.0, 0.0)
+        fast[series] = sim.substeps_for_tick()
+    assert fast['cfl_off'] == max(1, accuracy.clavet_floor() if model == 'clavet' else 1)
+    assert fast['grid'] > fast['cfl_off']
