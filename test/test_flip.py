@@ -57,6 +57,31 @@ def test_flip_same_bits_on_one_and_two_threads():
         assert np.array_equal(out[0][key], out[1][key]), key
 
 
+def test_flip_affine_part_turns_with_the_tank():
+    """The affine matrices live in tank axes: when the tank turns from R1 to R2 each C is
+    turned so that its world-frame matrix R C R^T is unchanged; a tank that has not turned
+    leaves them bit for bit."""
+    from water_tank_sim.quaternion import quat_from_axis_angle, quat_to_matrix
+
+    sim = Simulator(scene='tilt', **SMALL)
+    fl = sim.fluid
+    n = sim.state.n
+    rng = np.random.default_rng(3)
+    c = rng.normal(size=(n, 3, 3))
+    r1 = quat_to_matrix(quat_from_axis_angle([0.3, -0.5, 1.0], 0.7))
+    r2 = quat_to_matrix(quat_from_axis_angle([1.0, 0.2, 0.1], -1.1))
+    fl.cmat[:n] = c
+    fl.turn_affine(r1, n)  # the first pose: nothing to turn from
+    assert np.array_equal(fl.cmat[:n], c)
+    fl.turn_affine(r1, n)
+    assert np.array_equal(fl.cmat[:n], c)
+    fl.turn_affine(r2, n)
+    world_before = r1 @ c @ r1.T
+    world_after = r2 @ fl.cmat[:n] @ r2.T
+    assert np.allclose(world_after, world_before, rtol=0, atol=1e-12)
+    assert not np.allclose(fl.cmat[:n], c)
+
+
 def test_flip_level_set_is_the_distance_to_a_flat_surface():
     """density_level_set inverts the hat's integral: a half-filled centre is on the surface,
     a quarter of a cell below it has dens 1 - (3/4)^2 / 2; beyond one cell +-h."""

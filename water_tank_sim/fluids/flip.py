@@ -6,7 +6,8 @@
 # ACM TOG 34(4)) and an optional FLIP blend. Per substep dt (no grid state between substeps):
 #   1. a MAC grid on the tank's box at its current pose (tank axes, cells of about
 #      cfg.flip_cell_ratio particle spacings, sized to divide the box exactly); particles go to
-#      tank coordinates p = R^T (x - c), their world velocities to tank axes u = R^T v
+#      tank coordinates p = R^T (x - c), their world velocities to tank axes u = R^T v (the
+#      affine matrices live in tank axes: turned only when the tank turns, C = D^T C D)
 #   2. P2G, trilinear weights w_ip, APIC: u_f = sum_p w_fp (u_p + C_p (x_f - x_p)) / sum w_fp
 #      (serial scatter: deterministic)                                   Jiang 2015, Eq. (9)
 #   3. u += g dt on every face that holds fluid (g in tank axes)
@@ -43,7 +44,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Iterator
 from typing import TYPE_CHECKING, NamedTuple
 
 import numba as nb
@@ -66,6 +69,10 @@ MIC_SAFETY = 0.25
 PCG_TOL = 1e-6       # relative residual (max norm) of the pressure solve
 PCG_MAX_ITER = 400
 BLOCK = 256          # particles a parallel task takes in the particle passes
+# Cells below which the grid passes (level set, drift target, extrapolation) run on one
+# thread: on a small grid the second thread's wake-up after the serial pressure solve and
+# P2G costs more than its half of the work (same bits either way).
+GRID_PARALLEL_MIN = 40_000
 
 
 class Grid(NamedTuple):
@@ -685,7 +692,7 @@ def extrapolate(field, ok, layers, scratch):
 # ----------------------------------------------------------------------------- particles
 @nb.njit(cache=True, inline='always')
 def _rotate_affine(cmat, q, r):
-    """C = r^T C r for particle q, in place (r = R: world to tank axes; r = R^T: back)."""
+    """C = r^T C r for particle q, in place (r = D: from one pose's tank axes to the next's)."""
     # t = C r, then r^T t, through scalars (no allocation per particle)
     t00 = cmat[q, 0, 0] * r[0, 0] + cmat[q, 0, 1] * r[1, 0] + cmat[q, 0, 2] * r[2, 0]
     t01 = cmat[q, 0, 0] * r[0, 1] + cmat[q, 0, 1] * r[1, 1] + cmat[q, 0, 2] * r[2, 1]
@@ -703,17 +710,16 @@ def _rotate_affine(cmat, q, r):
 
 
 class Pose(NamedTuple):
-    """The grid's pose: rot (3, 3) tank -> world, its transpose rot_t, and origin (3,) [m,
-    world] its low corner, c + R lo."""
+    """The grid's pose: rot (3, 3) tank -> world and origin (3,) [m, world] its low corner,
+    c + R lo."""
 
     rot: np.ndarray
-    rot_t: np.ndarray
     origin: np.ndarray
 
 
 @nb.njit(cache=True, parallel=True)
-def to_tank(x, v, cmat, n, pose, p, u):
-    """p = R^T (x - c) - lo, u = R^T v and the affine matrices to tank axes, C = R^T C R."""
+def to_tank(x, v, n, pose, p, u):
+    """p = R^T (x - c) - lo and u = R^T v (the particles in the grid's frame)."""
     rot = pose.rot
     origin = pose.origin
     for q in nb.prange(n):
@@ -723,7 +729,14 @@ def to_tank(x, v, cmat, n, pose, p, u):
         for a in range(3):
             p[q, a] = rot[0, a] * dx + rot[1, a] * dy + rot[2, a] * dz
             u[q, a] = rot[0, a] * v[q, 0] + rot[1, a] * v[q, 1] + rot[2, a] * v[q, 2]
-        _rotate_affine(cmat, q, rot)
+
+
+@nb.njit(cache=True, parallel=True)
+def turn_affine(cmat, n, d):
+    """C = D^T C D for the first n affine matrices: from the tank axes of one pose to those of
+    the next (D = R_old^T R_new)."""
+    for q in nb.prange(n):
+        _rotate_affine(cmat, q, d)
 
 
 class Transfer(NamedTuple):
@@ -751,14 +764,14 @@ class Particles(NamedTuple):
 def _g2p_block(first, last, parts, fields, cells, pose, out, dt):
     """g2p_advect for the particles first .. last - 1 (serial); parts (p, u, cmat); fields
     (h, new, old, blend): the cell sizes, the (u, v, w) face arrays after and before the
-    projection, the FLIP fraction; cells (pressure, density) per cell; pose (rot, rot_t,
-    origin); out (x, v, pressure, rho)."""
+    projection, the FLIP fraction; cells (pressure, density) per cell; pose (rot, origin);
+    out (x, v, pressure, rho)."""
     p, u, cmat = parts
     hs, new, old, blend = fields
     nu, nv, nw = new
     ou, ov, ow = old
     pres, dens = cells
-    rot, rot_t, origin = pose
+    rot, origin = pose
     x, v, pressure, rho = out
     h = (hs[0], hs[1], hs[2])  # values: see sample
     r00, r01, r02 = rot[0, 0], rot[0, 1], rot[0, 2]
@@ -819,13 +832,12 @@ def _g2p_block(first, last, parts, fields, cells, pose, out, dt):
         v[q, 0] = r00 * vx + r01 * vy + r02 * vz
         v[q, 1] = r10 * vx + r11 * vy + r12 * vz
         v[q, 2] = r20 * vx + r21 * vy + r22 * vz
-        _rotate_affine(cmat, q, rot_t)  # back to world axes
 
 
 @nb.njit(cache=True, parallel=True)
 def g2p_advect(p, u, cmat, n, grid, tr, dt, pose, out):
     """G2P (APIC or FLIP blend) into u and cmat, p advanced by RK2 through tr.new, then the
-    particles back to the world (out: Particles; cmat to world axes, C = R C R^T).
+    particles back to the world (out: Particles; cmat stays in tank axes).
 
     p (cap, 3) [m, from grid.lo], u (cap, 3) [m/s], cmat (cap, 3, 3) [1/s], tank axes in.
     Blocks of BLOCK particles in parallel: a particle's result is its own (same bits on any
@@ -838,7 +850,7 @@ def g2p_advect(p, u, cmat, n, grid, tr, dt, pose, out):
     old = (tr.old.u, tr.old.v, tr.old.w)
     blend = tr.blend
     cells = (tr.pres, tr.dens)
-    frame = (pose.rot, pose.rot_t, pose.origin)
+    frame = (pose.rot, pose.origin)
     dest = (out.x, out.v, out.pressure, out.rho)
     for b in nb.prange((n + BLOCK - 1) // BLOCK):
         _g2p_block(b * BLOCK, min(n, (b + 1) * BLOCK), (p, u, cmat), (h, new, old, blend),
@@ -846,6 +858,19 @@ def g2p_advect(p, u, cmat, n, grid, tr, dt, pose, out):
 
 
 # ----------------------------------------------------------------------------- model
+@contextlib.contextmanager
+def _threads(count: int) -> Iterator[None]:
+    """Run the block's parallel passes on ``count`` Numba threads, then restore the count."""
+    before = nb.get_num_threads()
+    if count != before:
+        nb.set_num_threads(count)
+    try:
+        yield
+    finally:
+        if count != before:
+            nb.set_num_threads(before)
+
+
 def box_of(tank) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) of a box tank [m, tank frame].
 
@@ -882,7 +907,10 @@ class FLIP(FluidModel):
         nx, ny, nz = (int(d) for d in dims)
         self.p = np.zeros((cap, 3))      # [m, from grid.lo, tank axes]
         self.u = np.zeros((cap, 3))      # [m/s, tank axes]
-        self.cmat = np.zeros((cap, 3, 3))  # APIC affine velocity [1/s, world axes between]
+        # APIC affine velocity [1/s] in the tank axes of _affine_rot (tank -> world), kept
+        # between substeps and turned only when the tank turns: a still tank costs no rotation
+        self.cmat = np.zeros((cap, 3, 3))
+        self._affine_rot: np.ndarray | None = None
         self._affine_n = 0
         self.faces = Faces(np.zeros((nx + 1, ny, nz)), np.zeros((nx, ny + 1, nz)),
                            np.zeros((nx, ny, nz + 1)))
@@ -910,6 +938,7 @@ class FLIP(FluidModel):
     def reset(self) -> None:
         super().reset()
         self.cmat[:] = 0.0
+        self._affine_rot = None
         self._affine_n = 0
         self.last_pcg_iterations = 0
 
@@ -919,6 +948,13 @@ class FLIP(FluidModel):
         if cfl <= 0.0 or speed <= 0.0:
             return math.inf
         return cfl * float(self.grid.h.min()) / speed
+
+    def turn_affine(self, rot: np.ndarray, n: int) -> None:
+        """Put the first n affine matrices into the tank axes of rotation ``rot`` (tank ->
+        world): C = D^T C D, D = R_old^T R_new, where the tank has turned (else untouched)."""
+        if self._affine_rot is not None and not np.array_equal(rot, self._affine_rot):
+            turn_affine(self.cmat, n, self._affine_rot.T @ rot)
+        self._affine_rot = np.array(rot, dtype=np.float64)
 
     def _substep(self, dt: float) -> None:
         st, tk, cfg = self.ctx.state, self.ctx.tank, self.ctx.cfg
@@ -932,8 +968,9 @@ class FLIP(FluidModel):
             self.cmat[self._affine_n:n] = 0.0
             self._affine_n = n
         with self.ctx.timer('transfer'):
-            pose = Pose(rot, np.ascontiguousarray(rot.T), origin)
-            to_tank(st.pos, st.vel, self.cmat, n, pose, self.p, self.u)
+            self.turn_affine(rot, n)
+            pose = Pose(rot, origin)
+            to_tank(st.pos, st.vel, n, pose, self.p, self.u)
             p2g_all(self.p, self.u, self.cmat, n, grid, self.faces, self.wsum, self.weights)
             for a in range(3):
                 normalise(self.faces[a], self.wsum[a])
@@ -947,7 +984,8 @@ class FLIP(FluidModel):
                 add_gravity(self.faces[a], self.wsum[a], float(g_t[a] * dt))
             motion = Motion(rot.T @ tk.velocity, rot.T @ tk.omega)
             wall_faces(self.faces, grid, motion)
-        with self.ctx.timer('pressure'):
+        with self.ctx.timer('pressure'), _threads(1 if self.phi.size < GRID_PARALLEL_MIN
+                                                  else nb.get_num_threads()):
             dens = self.dens
             density_level_set(self.weights, self.rest_weight, float(grid.h.min()), dens,
                               self.phi)
