@@ -6,8 +6,8 @@ from benchmarks import soak
 
 
 def test_short_soak_keeps_everything_inside():
-    """10 s simulated with a spawn every 4 s and a tilt every 1.5 s."""
-    r = soak.soak(duration=10.0, spawn_every=4.0, tilt_every=1.5, echo=lambda s: None)
+    """6 s simulated with a spawn every 2 s and a tilt every second."""
+    r = soak.soak(duration=6.0, spawn_every=2.0, tilt_every=1.0, echo=lambda s: None)
     assert r['escaped_ticks'] == 0 and r['nonfinite_ticks'] == 0
     assert r['spawned'] > 0 and r['particles'] > 1000
     assert r['rss_end_mb'] < 1.2 * r['rss_start_mb']
