@@ -207,7 +207,9 @@ def full_plan() -> Plan:
                         (1, 2, 4, 8, 16), 8),
         'pbf': _sweep('pbf', (1, 2, 4, 8, 16), (1, 2, 4, 8), (32, 16), (1, 2, 4, 8, 16), 4),
         'clavet': _sweep('clavet', csubs, (None,), (cref, None), coff),
-        'flip': _sweep('flip', (1, 2, 4, 8, 16), (None,), (64, None), (1, 2, 4, 8, 16)),
+        # no cfl 0 series: at this size and 60 Hz flip's CFL rule never adds a substep (the
+        # series repeated the grid's runs); its largest time step is bench stability's
+        'flip': _sweep('flip', (1, 2, 4, 8, 16), (None,), (64, None)),
     }, resolution=res)
 
 
