@@ -71,15 +71,19 @@ def test_flip_affine_part_turns_with_the_tank():
     r1 = quat_to_matrix(quat_from_axis_angle([0.3, -0.5, 1.0], 0.7))
     r2 = quat_to_matrix(quat_from_axis_angle([1.0, 0.2, 0.1], -1.1))
     fl.cmat[:n] = c
-    fl.turn_affine(r1, n)  # the first pose: nothing to turn from
+    origin = np.zeros(3)
+    fl.to_grid_frame(r1, origin, n)  # the first pose: nothing to turn from
     assert np.array_equal(fl.cmat[:n], c)
-    fl.turn_affine(r1, n)
+    fl.to_grid_frame(r1, origin, n)
     assert np.array_equal(fl.cmat[:n], c)
-    fl.turn_affine(r2, n)
+    fl.to_grid_frame(r2, origin, n)
     world_before = r1 @ c @ r1.T
     world_after = r2 @ fl.cmat[:n] @ r2.T
     assert np.allclose(world_after, world_before, rtol=0, atol=1e-12)
     assert not np.allclose(fl.cmat[:n], c)
+    st = sim.state
+    assert np.allclose(fl.p[:n], (st.pos[:n] - origin) @ r2, rtol=0, atol=1e-12)
+    assert np.allclose(fl.u[:n], st.vel[:n] @ r2, rtol=0, atol=1e-12)
 
 
 def test_flip_level_set_is_the_distance_to_a_flat_surface():

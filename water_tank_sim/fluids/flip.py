@@ -7,7 +7,8 @@
 #   1. a MAC grid on the tank's box at its current pose (tank axes, cells of about
 #      cfg.flip_cell_ratio particle spacings, sized to divide the box exactly); particles go to
 #      tank coordinates p = R^T (x - c), their world velocities to tank axes u = R^T v (the
-#      affine matrices live in tank axes: turned only when the tank turns, C = D^T C D)
+#      affine matrices live in tank axes: turned in the same pass, only when the tank turns,
+#      C = D^T C D)
 #   2. P2G, trilinear weights w_ip, APIC: u_f = sum_p w_fp (u_p + C_p (x_f - x_p)) / sum w_fp
 #      (serial scatter: deterministic)                                   Jiang 2015, Eq. (9)
 #   3. u += g dt on every face that holds fluid (g in tank axes)
@@ -718,8 +719,10 @@ class Pose(NamedTuple):
 
 
 @nb.njit(cache=True, parallel=True)
-def to_tank(x, v, n, pose, p, u):
-    """p = R^T (x - c) - lo and u = R^T v (the particles in the grid's frame)."""
+def to_tank(x, v, n, pose, p, u, cmat, d, turned):
+    """p = R^T (x - c) - lo and u = R^T v (the particles in the grid's frame); where the tank
+    has turned (``turned``), the affine matrices from the tank axes of the last pose to this
+    one's in the same pass, C = D^T C D (d = D = R_old^T R_new)."""
     rot = pose.rot
     origin = pose.origin
     for q in nb.prange(n):
@@ -729,14 +732,8 @@ def to_tank(x, v, n, pose, p, u):
         for a in range(3):
             p[q, a] = rot[0, a] * dx + rot[1, a] * dy + rot[2, a] * dz
             u[q, a] = rot[0, a] * v[q, 0] + rot[1, a] * v[q, 1] + rot[2, a] * v[q, 2]
-
-
-@nb.njit(cache=True, parallel=True)
-def turn_affine(cmat, n, d):
-    """C = D^T C D for the first n affine matrices: from the tank axes of one pose to those of
-    the next (D = R_old^T R_new)."""
-    for q in nb.prange(n):
-        _rotate_affine(cmat, q, d)
+        if turned:
+            _rotate_affine(cmat, q, d)
 
 
 class Transfer(NamedTuple):
@@ -949,11 +946,15 @@ class FLIP(FluidModel):
             return math.inf
         return cfl * float(self.grid.h.min()) / speed
 
-    def turn_affine(self, rot: np.ndarray, n: int) -> None:
-        """Put the first n affine matrices into the tank axes of rotation ``rot`` (tank ->
-        world): C = D^T C D, D = R_old^T R_new, where the tank has turned (else untouched)."""
-        if self._affine_rot is not None and not np.array_equal(rot, self._affine_rot):
-            turn_affine(self.cmat, n, self._affine_rot.T @ rot)
+    def to_grid_frame(self, rot: np.ndarray, origin: np.ndarray, n: int) -> None:
+        """The first n particles into the grid's frame (self.p, self.u) at the pose (rot tank
+        -> world, origin [m, world] the grid's low corner), and their affine matrices into
+        its tank axes where the tank has turned since the last call (else untouched)."""
+        st = self.ctx.state
+        last = self._affine_rot
+        turned = last is not None and not np.array_equal(rot, last)
+        d = last.T @ rot if turned else np.eye(3)
+        to_tank(st.pos, st.vel, n, Pose(rot, origin), self.p, self.u, self.cmat, d, turned)
         self._affine_rot = np.array(rot, dtype=np.float64)
 
     def _substep(self, dt: float) -> None:
@@ -968,9 +969,7 @@ class FLIP(FluidModel):
             self.cmat[self._affine_n:n] = 0.0
             self._affine_n = n
         with self.ctx.timer('transfer'):
-            self.turn_affine(rot, n)
-            pose = Pose(rot, origin)
-            to_tank(st.pos, st.vel, n, pose, self.p, self.u)
+            self.to_grid_frame(rot, origin, n)
             p2g_all(self.p, self.u, self.cmat, n, grid, self.faces, self.wsum, self.weights)
             for a in range(3):
                 normalise(self.faces[a], self.wsum[a])
@@ -1004,7 +1003,7 @@ class FLIP(FluidModel):
             tr = Transfer(self.faces, self.old, float(cfg.flip_blend), self.q * (self.rho0 / dt),
                           dens * self.rho0)
             out = Particles(st.pos, st.vel, self.pressure_pa, self.rho)
-            g2p_advect(self.p, self.u, self.cmat, n, grid, tr, dt, pose, out)
+            g2p_advect(self.p, self.u, self.cmat, n, grid, tr, dt, Pose(rot, origin), out)
             clamp_inside(st.pos, st.vel, st.radius, n, tk.walls(), 8, NO_CLEAR, math.inf)
         fl = dens[self.phi < 0.0]
         self.last_error = ((float(np.maximum(fl - 1.0, 0.0).mean()),
