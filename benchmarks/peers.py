@@ -13,8 +13,12 @@
 # What differs (printed with the rows, see DIFFERENCES):
 #   - walls: its boundary is a volume map (Bender et al. 2019) of a box mesh, or with
 #     boundary='particles' Akinci et al. 2012 boundary particles; ours are analytic planes.
-#     Its box is ours grown by r on every side: its fluid blocks put the first centres 2 r
-#     from a wall (ours: r), and our lattice r from its walls blew up in the first steps.
+#     Its box is ours grown by WALL_GAP_R r on every side, so our lattice stands 3 r off its
+#     walls (ours: r). Nearer, its first step pushes the layers at the walls by a distance
+#     about fixed in metres (whatever the step), its CFL rule does not see that velocity, and
+#     the next step explodes once the particles are small: at r 3 mm (98k) from a gap of r or
+#     2 r, not at 7 mm (9k); from 3 r neither (docs/decisions.md). The column thus drops r onto
+#     its floor and its tank is 4 r longer per axis than ours.
 #   - time step: its CFL rule, dt = 0.4 d / v_max, capped at 5 ms (its DamBreakModel.json);
 #     ours: cfg.substeps per 1/60 s tick, more when the CFL rule (cfl radii per substep) asks.
 #   - precision: the wheel is built with float32 (Real = float); ours float64.
@@ -43,13 +47,14 @@ INSTALL = ("pip install -e '.[peers]' (pysplishsplash 2.19; or .venv/bin/pip ins
 METHODS = {'PBF': 2, 'DFSPH': 4}            # its simulationMethod enum
 BOUNDARIES = {'volume': 2, 'particles': 0}  # Bender2019 volume maps, Akinci2012 particles
 DIFFERENCES = (
-    'SPlisHSPlasH: walls a volume map of a box mesh (Bender 2019), the box ours grown by r per '
-    'side (its fluid stands 2r off its walls, ours r; same centres); CFL dt = 0.4 d / v_max '
+    'SPlisHSPlasH: walls a volume map of a box mesh (Bender 2019), the box ours grown by 2r per '
+    'side (its fluid stands 3r off its walls, ours r; same centres); CFL dt = 0.4 d / v_max '
     'capped at 5 ms; float32; Standard viscosity 0.01; PBF at our pbf_iterations per step, '
     'DFSPH at its dam-break tolerances; OpenMP threads pinned like ours.')
 # Volume-map cells per support radius: a finer map costs seconds to minutes to build (once per
 # size: cached in the run's scene directory) and does not change the step's cost.
 MAP_CELL_H = 2.0
+WALL_GAP_R = 2.0  # [r] its box grown by this on every side beyond ours (see the top)
 T0 = 0.05  # [s] the warm-up: the column released and falling, as bench_steps' fluid ticks
 
 # The OBJ box of the library's own UnitBox.obj: unit cube at the origin, outward faces.
@@ -123,7 +128,7 @@ def scene_json(case: dict[str, Any], method: str, boundary: str, mesh: str) -> d
     r = case['radius']
     d = 2.0 * r
     h = 4.0 * r
-    grown = [t + 2.0 * r for t in case['tank']]
+    grown = [t + 2.0 * WALL_GAP_R * r for t in case['tank']]
     # Its regular fluid block puts count = L / d - 1 centres from start + d, every d: start one
     # spacing before our first centre and end one after our last gives our lattice exactly.
     start = [f - d for f in case['first']]
@@ -184,8 +189,9 @@ def _worker(case_path: str) -> int:
     pos = np.array([fm.getPosition(i) for i in range(n)], dtype=np.float64)
     base.cleanup()
     win = [m for m in marks if m[1] >= case['t0'] - 1e-9]
-    lo = np.asarray(case['centre']) - np.asarray(case['tank']) / 2 - case['radius']
-    hi = lo + np.asarray(case['tank']) + 2 * case['radius']
+    gap = WALL_GAP_R * case['radius']
+    lo = np.asarray(case['centre']) - np.asarray(case['tank']) / 2 - gap
+    hi = lo + np.asarray(case['tank']) + 2 * gap
     inside = np.all((pos >= lo) & (pos <= hi), axis=1) & np.all(np.isfinite(pos), axis=1)
     out = {'n': int(n), 'steps': len(win) - 1, 'sim_s': win[-1][1] - win[0][1],
            'wall_s': win[-1][0] - win[0][0], 'setup_s': win[0][0] - w0,
