@@ -5,10 +5,11 @@
 # target can be read against a good solver at that resolution. Optional peer: not in make test
 # (it needs `pip install -e '.[peers]'` and the system libGLdispatch.so.0, see peers.py).
 #
-# The case, as fluids/sloshing.py's: a 1 m cube (here grown by r per side, as peers.py does:
-# its fluid blocks put the first centres 2 r from a wall), still water of our lattice (spacing
-# d = 2 r, centres r + k d from our walls; 20 x 20 x 5 = 2,000 particles at r = 0.025 m), no
-# jitter. The excitation: its walls cannot be turned from Python, so the tilt is a pulse of
+# The case, as fluids/sloshing.py's: a 1 m cube (here grown by SLOSH_GAP_R = r per side, as
+# in the runs docs/decisions.md records; peers.py's dam break uses 2 r), still water of our
+# lattice (spacing d = 2 r, centres r + k d from our walls; 20 x 20 x 5 = 2,000 particles at
+# r = 0.025 m), no jitter. The excitation: its walls cannot be turned from Python, so the
+# tilt is a pulse of
 # gravity turned about tank y (R^T g of a tank tilted by the angle) at our slew rate (2 rad/s)
 # from tilt_time to tilt_angle and back SLOSH_HOLD later. Our tank turns about its centre,
 # 0.375 m above the water's centre of mass, and that swing (the Euler term of the tank frame,
@@ -21,7 +22,7 @@
 # m), and both amplitudes are printed; the damping is compared at equal amplitude.
 # The fit: the COM x(t) sampled every 1/60 s from the level instant + SETTLE_AFTER_LEVEL,
 # fitted by sloshing.fit_damped_cosine; the theory's L and h are its own box and depth
-# (L = 1 + 2 r, h = n d^3 / L^2).
+# (L = 1 + 2 SLOSH_GAP_R r, h = n d^3 / L^2).
 # Its settings: DFSPH at its dam break's tolerances (density 0.05 %, divergence 0.1 %), PBF at
 # pbf_iterations per step; CFL dt = 0.4 d / v_max capped at max_dt (5 ms by default, 1/120 s
 # is our two substeps a tick); walls a volume map; viscosity 'Standard' (an SPH Laplacian,
@@ -53,6 +54,7 @@ SAMPLE_DT = 1.0 / 60.0  # [s] the COM sampling (our rate_hz)
 # Volume-map cells per support radius: peers.py's 2 h lost most of the 16k water through the
 # floor (736 of 16,000 left at 3.5 s); one h keeps it.
 MAP_CELL_H = 1.0
+SLOSH_GAP_R = 1.0  # [r] its box grown by this on every side beyond ours
 
 
 def tilt_angle_at(t: float, tilt_time: float, hold: float, angle: float) -> float:
@@ -82,7 +84,7 @@ def scene_json(case: dict[str, Any], method: str, nu: float, max_dt: float,
     """SPlisHSPlasH's scene file of the still water (peers.scene_json's box and block; the
     boundary case['boundary'], 'volume' or 'particles')."""
     job = dict(case, pbf_iterations=case.get('pbf_iterations', 3))
-    scene = peers.scene_json(job, method, case.get('boundary', 'volume'), mesh)
+    scene = peers.scene_json(job, method, case.get('boundary', 'volume'), mesh, SLOSH_GAP_R)
     conf = scene['Configuration']
     h = 4.0 * case['radius']
     scene['RigidBodies'][0]['mapResolution'] = [
@@ -183,7 +185,7 @@ def run(method: str = 'DFSPH', radius: float = 0.025, nu: float = 1e-6, duration
     import numpy as np
 
     t, x = np.asarray(res['t']), np.asarray(res['x'])
-    length = 1.0 + 2.0 * radius
+    length = 1.0 + 2.0 * SLOSH_GAP_R * radius
     depth = case['n'] * (2.0 * radius) ** 3 / length ** 2
     omega = sloshing.first_mode_omega(length, depth, 9.81)
     keep = t >= start - 1e-9

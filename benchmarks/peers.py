@@ -123,12 +123,14 @@ def dam_case(sim: Any, t0: float, window: float, directory: str) -> dict[str, An
             'dir': directory}
 
 
-def scene_json(case: dict[str, Any], method: str, boundary: str, mesh: str) -> dict[str, Any]:
-    """The SPlisHSPlasH scene file of ``case`` (z up, SI units)."""
+def scene_json(case: dict[str, Any], method: str, boundary: str, mesh: str,
+               gap_r: float = WALL_GAP_R) -> dict[str, Any]:
+    """The SPlisHSPlasH scene file of ``case`` (z up, SI units); its box is ours grown by
+    ``gap_r`` radii on every side."""
     r = case['radius']
     d = 2.0 * r
     h = 4.0 * r
-    grown = [t + 2.0 * WALL_GAP_R * r for t in case['tank']]
+    grown = [t + 2.0 * gap_r * r for t in case['tank']]
     # Its regular fluid block puts count = L / d - 1 centres from start + d, every d: start one
     # spacing before our first centre and end one after our last gives our lattice exactly.
     start = [f - d for f in case['first']]
