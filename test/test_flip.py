@@ -117,3 +117,19 @@ def test_flip_first_mode_alone_rings_with_little_damping():
     assert out['fit_quality'] > 0.99, out
     assert abs(out['period_error']) < 0.04, out
     assert out['damping_ratio'] < 0.02, out
+
+
+@pytest.mark.xfail(strict=True, reason='flip: a few particles in air above still water hover: '
+                   'their faces are re-extended from the water (docs/decisions.md, left open)')
+def test_flip_droplets_above_still_water_fall():
+    """Four particles at rest 0.12-0.16 m above still water fall onto it within 0.5 s (free
+    fall from 0.16 m takes 0.18 s)."""
+    sim = Simulator(scene='tilt', **SMALL)
+    n0 = sim.state.n
+    top = float(sim.state.pos[:n0, 2].max())
+    drops = np.array([[0.0, 0.18, 0.12], [0.04, 0.18, 0.12], [0.0, 0.18, 0.16],
+                      [0.04, 0.14, 0.12]])
+    sim.spawn(drops, np.zeros((4, 3)))
+    for _ in range(30):
+        sim.step()
+    assert sim.state.pos[n0:n0 + 4, 2].max() < top + 0.05
