@@ -119,17 +119,19 @@ def test_flip_first_mode_alone_rings_with_little_damping():
     assert out['damping_ratio'] < 0.02, out
 
 
-@pytest.mark.xfail(strict=True, reason='flip: a few particles in air above still water hover: '
-                   'their faces are re-extended from the water (docs/decisions.md, left open)')
 def test_flip_droplets_above_still_water_fall():
-    """Four particles at rest 0.12-0.16 m above still water fall onto it within 0.5 s (free
-    fall from 0.16 m takes 0.18 s)."""
-    sim = Simulator(scene='tilt', **SMALL)
+    """Drops at rest 0.12-0.16 m (3-4 cells of 0.04 m) above still water, one under the lid,
+    fall to within a cell of it in 0.5 s (free fall from 0.16 m takes 0.18 s): their faces
+    keep P2G plus gravity, not the still water's or the wall's extension. (Within a cell of
+    the surface they take the water's extension.)"""
+    sim = Simulator(scene='tilt', tank_size=(0.4, 0.4, 0.4), radius=0.01, fluid_depth=0.2,
+                    tilt_time=1000.0)
     n0 = sim.state.n
     top = float(sim.state.pos[:n0, 2].max())
-    drops = np.array([[0.0, 0.18, 0.12], [0.04, 0.18, 0.12], [0.0, 0.18, 0.16],
-                      [0.04, 0.14, 0.12]])
+    drops = np.array([[0.0, 0.0, 0.14], [0.05, 0.05, 0.14], [-0.05, 0.1, 0.16],
+                      [0.1, -0.1, 0.12]])
     sim.spawn(drops, np.zeros((4, 3)))
     for _ in range(30):
         sim.step()
     assert sim.state.pos[n0:n0 + 4, 2].max() < top + 0.05
+    assert np.abs(sim.state.vel[:sim.state.n]).max() < 3.0

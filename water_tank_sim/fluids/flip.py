@@ -29,8 +29,10 @@
 #      where rho_c is the particles' trilinear weight at the cell centre over its rest value
 #      (cells denser than at rest expand; Kugelstadt et al. 2019, "Implicit density projection
 #      for volume conserving liquids", IEEE TVCG, in its divergence form)
-#   7. u -= grad q on the faces next to fluid; the other faces within two layers take the
-#      mean of their defined neighbours (extrapolate), the rest keep P2G + gravity (spray)
+#   7. u -= grad q on the faces next to fluid; faces with particle weight more than a layer
+#      from those (spray, droplets) keep P2G + gravity (ballistic_faces: else a drop above
+#      the water took the still water's extension and hovered); the other faces within two
+#      layers take the mean of their defined neighbours (extrapolate)
 #   8. G2P: APIC u_p = sum w u_f, C_p = sum u_f grad w^T (for trilinear weights B D^-1 is the
 #      weight gradient, Jiang 2015 Sec. 5.3); with cfg.flip_blend > 0 the FLIP update
 #      u_p = a (u_p + sum w (u_f - u_f_old)) + (1 - a) sum w u_f, a = flip_blend, and C_p = 0
@@ -690,6 +692,34 @@ def extrapolate(field, ok, layers, scratch):
         ok[:] = scratch
 
 
+@nb.njit(cache=True)
+def ballistic_faces(ok, wsum, axis, near):
+    """Mark as ok the faces that hold particle weight more than one face layer from the ok
+    faces next to fluid (6-neighbours, same component; the wall faces, first and last along
+    ``axis``, do not count): spray and droplets keep their P2G velocity plus gravity, where
+    the faces just above the water take its extension. near: scratch."""
+    nx, ny, nz = ok.shape
+    last = ok.shape[axis] - 1
+    near[:] = 0
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                w = (i, j, k)[axis]
+                if not ok[i, j, k] or w == 0 or w == last:
+                    continue
+                for di in range(max(i - 1, 0), min(i + 2, nx)):
+                    near[di, j, k] = 1
+                for dj in range(max(j - 1, 0), min(j + 2, ny)):
+                    near[i, dj, k] = 1
+                for dk in range(max(k - 1, 0), min(k + 2, nz)):
+                    near[i, j, dk] = 1
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if wsum[i, j, k] > 0.0 and not near[i, j, k]:
+                    ok[i, j, k] = 1
+
+
 # ----------------------------------------------------------------------------- particles
 @nb.njit(cache=True, inline='always')
 def _rotate_affine(cmat, q, r):
@@ -975,8 +1005,9 @@ class FLIP(FluidModel):
                 normalise(self.faces[a], self.wsum[a])
                 self.old[a][...] = self.faces[a]
                 # defined after the projection: the faces next to fluid (and the walls); the
-                # others near the water are extended from them (not left at P2G + gravity,
-                # which made the top layer fall where the surface lies on a cell centre)
+                # ones a layer from them are extended (not left at P2G + gravity, which made
+                # the top layer fall where the surface lies on a cell centre), those farther
+                # with particle weight keep it (ballistic_faces)
                 self.valid[a][...] = 0
             g_t = rot.T @ np.array([0.0, 0.0, self._gz()])
             for a in range(3):
@@ -994,6 +1025,7 @@ class FLIP(FluidModel):
                 self.phi, grid, self.cells, self.rhs, self.q, self.diag, self.off, self.work)
             subtract_gradient(self.faces, grid, self.phi, self.q, self.valid)
             for a in range(3):
+                ballistic_faces(self.valid[a], self.wsum[a], a, self.scratch[a])
                 extrapolate(self.faces[a], self.valid[a], EXTRAPOLATE_LAYERS, self.scratch[a])
                 if cfg.flip_blend > 0.0:
                     self.valid[a][...] = self.wsum[a] > 0.0
