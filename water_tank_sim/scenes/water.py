@@ -170,8 +170,12 @@ _COMMON: dict[str, Any] = {'spawn_jitter': 0.02}
 _MODEL: dict[str, dict[str, Any]] = {'pbf': {'substeps': 2}, 'clavet': {'substeps': 8},
                                      'flip': {'substeps': 1}}
 # Per scene and model: tilt (flip) with 16,000 particles (a 40 x 40 x 10 lattice), which flip
-# keeps at 60 Hz on 2 cores (18,490 at 0.92-1.1x; docs/perf/water.md).
-_SCENE_MODEL: dict[tuple[str, str], dict[str, Any]] = {('tilt', 'flip'): {'radius': 0.0125}}
+# keeps at 60 Hz on 2 cores (18,490 at 1.0-3.9x as the host varies; docs/perf/water.md), and
+# pour (flip) filling the same 0.25 m^3 at that spacing.
+_SCENE_MODEL: dict[tuple[str, str], dict[str, Any]] = {
+    ('tilt', 'flip'): {'radius': 0.0125},
+    ('pour', 'flip'): {'radius': 0.0125, 'emit_max': 16000},
+}
 
 # Defaults: spacings 2 r that divide the water region exactly, a few thousand particles
 # (but _SCENE_MODEL).
