@@ -175,7 +175,8 @@ def _worker(case_path: str) -> int:
         mesh.write_text(''.join(f'v {x:g} {y:g} {z:g}\n' for x, y, z in _BOX_V)
                         + ''.join(f'f {a} {b} {c}\n' for a, b, c in _BOX_F))
     scene = folder / f'{method}_{boundary}.json'
-    scene.write_text(json.dumps(scene_json(case, method, boundary, str(mesh)), indent=1))
+    desc = scene_json(case, method, boundary, str(mesh))
+    scene.write_text(json.dumps(desc, indent=1))
     t_end = case['t0'] + case['window']
     w0 = time.perf_counter()
     base = sph.Exec.SimulatorBase()
@@ -191,9 +192,9 @@ def _worker(case_path: str) -> int:
     pos = np.array([fm.getPosition(i) for i in range(n)], dtype=np.float64)
     base.cleanup()
     win = [m for m in marks if m[1] >= case['t0'] - 1e-9]
-    gap = WALL_GAP_R * case['radius']
-    lo = np.asarray(case['centre']) - np.asarray(case['tank']) / 2 - gap
-    hi = lo + np.asarray(case['tank']) + 2 * gap
+    box = desc['RigidBodies'][0]  # its walls: the box the scene file gave it
+    lo = np.asarray(box['translation']) - np.asarray(box['scale']) / 2
+    hi = lo + np.asarray(box['scale'])
     inside = np.all((pos >= lo) & (pos <= hi), axis=1) & np.all(np.isfinite(pos), axis=1)
     out = {'n': int(n), 'steps': len(win) - 1, 'sim_s': win[-1][1] - win[0][1],
            'wall_s': win[-1][0] - win[0][0], 'setup_s': win[0][0] - w0,

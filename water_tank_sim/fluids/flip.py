@@ -976,16 +976,19 @@ class FLIP(FluidModel):
             return math.inf
         return cfl * float(self.grid.h.min()) / speed
 
-    def to_grid_frame(self, rot: np.ndarray, origin: np.ndarray, n: int) -> None:
+    def to_grid_frame(self, rot: np.ndarray, origin: np.ndarray, n: int) -> Pose:
         """The first n particles into the grid's frame (self.p, self.u) at the pose (rot tank
         -> world, origin [m, world] the grid's low corner), and their affine matrices into
-        its tank axes where the tank has turned since the last call (else untouched)."""
+        its tank axes where the tank has turned since the last call (else untouched).
+        Returns the pose (G2P takes the particles back through it)."""
         st = self.ctx.state
         last = self._affine_rot
         turned = last is not None and not np.array_equal(rot, last)
         d = last.T @ rot if turned else np.eye(3)
-        to_tank(st.pos, st.vel, n, Pose(rot, origin), self.p, self.u, self.cmat, d, turned)
+        pose = Pose(rot, origin)
+        to_tank(st.pos, st.vel, n, pose, self.p, self.u, self.cmat, d, turned)
         self._affine_rot = np.array(rot, dtype=np.float64)
+        return pose
 
     def _substep(self, dt: float) -> None:
         st, tk, cfg = self.ctx.state, self.ctx.tank, self.ctx.cfg
@@ -999,7 +1002,7 @@ class FLIP(FluidModel):
             self.cmat[self._affine_n:n] = 0.0
             self._affine_n = n
         with self.ctx.timer('transfer'):
-            self.to_grid_frame(rot, origin, n)
+            pose = self.to_grid_frame(rot, origin, n)
             p2g_all(self.p, self.u, self.cmat, n, grid, self.faces, self.wsum, self.weights)
             for a in range(3):
                 normalise(self.faces[a], self.wsum[a])
@@ -1014,8 +1017,8 @@ class FLIP(FluidModel):
                 add_gravity(self.faces[a], self.wsum[a], float(g_t[a] * dt))
             motion = Motion(rot.T @ tk.velocity, rot.T @ tk.omega)
             wall_faces(self.faces, grid, motion)
-        with self.ctx.timer('pressure'), _threads(1 if self.phi.size < GRID_PARALLEL_MIN
-                                                  else nb.get_num_threads()):
+        small = self.phi.size < GRID_PARALLEL_MIN
+        with self.ctx.timer('pressure'), _threads(1) if small else contextlib.nullcontext():
             dens = self.dens
             density_level_set(self.weights, self.rest_weight, float(grid.h.min()), dens,
                               self.phi)
@@ -1035,7 +1038,7 @@ class FLIP(FluidModel):
             tr = Transfer(self.faces, self.old, float(cfg.flip_blend), self.q * (self.rho0 / dt),
                           dens * self.rho0)
             out = Particles(st.pos, st.vel, self.pressure_pa, self.rho)
-            g2p_advect(self.p, self.u, self.cmat, n, grid, tr, dt, Pose(rot, origin), out)
+            g2p_advect(self.p, self.u, self.cmat, n, grid, tr, dt, pose, out)
             clamp_inside(st.pos, st.vel, st.radius, n, tk.walls(), 8, NO_CLEAR, math.inf)
         fl = dens[self.phi < 0.0]
         self.last_error = ((float(np.maximum(fl - 1.0, 0.0).mean()),
