@@ -10,15 +10,17 @@
 #     accuracy benchmark's size); front_exp_err (largest relative error of the surge front over
 #     its 15 published points), height_exp_err (largest error of the residual column height
 #     over its 17 points, in units of 2a), primary dam_exp_err = sqrt((front^2 + height^2) / 2);
-#   slosh (fluids/sloshing.py): 1 m cube, 0.25 m deep, 6 deg tilt about y and level;
-#     period_error (fitted damped period / linear theory - 1), damping_ratio (real water: well
-#     under 0.01), primary slosh_err = sqrt((period_error^2 + damping_ratio^2) / 2); beside
-#     it the first mode alone (sloshing.mode_sloshing: flat water given the mode's velocity,
-#     the tank still), whose fit the third mode the pulse also excites cannot capture.
+#   slosh (fluids/sloshing.py): 1 m cube, 0.25 m deep; the first mode alone
+#     (sloshing.mode_sloshing: flat water given the mode's linear-theory velocity, the tank
+#     still): period_error (fitted damped period / linear theory - 1), damping_ratio (real
+#     water: well under 0.01), primary slosh_err = sqrt((period_error^2 + damping_ratio^2) / 2),
+#     its cost that run's; beside it the pulse of issue 17 (6 deg tilt about y and level,
+#     sloshing.sloshing) with the same one-mode fit, which also sees the third mode the pulse
+#     excites (a model that barely damps keeps it and the fit can lock on it).
 # A setting is Pareto-best when no other of its model and case is at most as slow and at most as
 # wrong (primary error) and better in one. The scene default is the scene's radius (slosh:
-# 0.025 m; dam_break: a / d = 8 spacings across the column as the scene's a = 0.2 m, r =
-# 0.0125 m, here r = 0.0075 m) with the scene's substeps.
+# the model's scene's; dam_break: a / d = 8 spacings across the column as the scene's a =
+# 0.2 m, r = 0.0125 m, here r = 0.0075 m) with the scene's substeps.
 
 from __future__ import annotations
 
@@ -39,17 +41,19 @@ DAM = {'tank_size': (0.6, 0.12, 0.3), 'dam_width': 0.12}
 SLOSH = {'tilt_time': 0.2}  # the tilt early: the lattice starts at rest
 PRIMARY = {'dam_break': 'dam_exp_err', 'slosh': 'slosh_err'}
 PRIMARY_TEXT = {'dam_break': 'dam break vs Martin & Moyce: sqrt((front^2 + height^2) / 2)',
-                'slosh': 'sloshing vs linear theory: sqrt((period err^2 + damping^2) / 2)'}
+                'slosh': ('first sloshing mode vs linear theory: sqrt((period err^2 + '
+                          'damping^2) / 2)')}
 PANEL_TITLE = {'dam_break': 'dam break vs Martin & Moyce 1952',
-               'slosh': 'sloshing vs linear theory (period, damping)'}
+               'slosh': 'first sloshing mode vs linear theory (period, damping)'}
 COLUMNS = {'dam_break': (('dam_exp_err', 'dam'), ('front_exp_err', 'front max'),
                          ('front_exp_bias', 'front bias'), ('height_exp_err', 'height max [2a]'),
                          ('height_exp_bias', 'height bias [2a]'),
                          ('side_excess', 'side walls [2a]')),
            'slosh': (('slosh_err', 'slosh'), ('period_error', 'period err'),
                      ('damping_ratio', 'damping ratio'), ('period_s', 'period [s]'),
-                     ('fit_quality', 'fit R^2'), ('mode_period_error', 'mode 1 period err'),
-                     ('mode_damping_ratio', 'mode 1 damping'))}
+                     ('fit_quality', 'fit R^2'), ('pulse_period_error', 'pulse period err'),
+                     ('pulse_damping_ratio', 'pulse damping'),
+                     ('pulse_fit_quality', 'pulse fit R^2'))}
 BUDGETS = (1.0, 3.0, 10.0, 30.0, 100.0)  # [wall s per simulated s] for the pick table
 MAX_SUBSTEPS = 256  # headroom for Clavet's stability floor at the finest radii
 
@@ -138,12 +142,12 @@ def run_setting(s: ResSetting, dam_duration: float | None, slosh_duration: float
     if s.case == 'dam_break':
         out = dambreak.dam_break(s.model, s.radius, dam_duration, **s.values())
     else:
-        out = sloshing.sloshing(s.model, s.radius, slosh_duration, **s.values())
+        out = sloshing.mode_sloshing(s.model, s.radius, duration=slosh_duration, **s.values())
         out['slosh_err'] = math.sqrt(0.5 * (out['period_error'] ** 2
                                             + out['damping_ratio'] ** 2))
-        mode = sloshing.mode_sloshing(s.model, s.radius, duration=slosh_duration, **s.values())
-        out['mode_period_error'] = mode['period_error']
-        out['mode_damping_ratio'] = mode['damping_ratio']
+        pulse = sloshing.sloshing(s.model, s.radius, slosh_duration, **s.values())
+        out.update({'pulse_' + k: pulse[k]
+                    for k in ('period_error', 'damping_ratio', 'fit_quality')})
     rate = make_config({'scene': s.scene}).rate_hz
     row = ResRow(s, particles=out.pop('particles'), steps=out.pop('steps'),
                  sim_s=out.pop('sim_s'), wall_s=out.pop('wall_s'))
@@ -203,7 +207,8 @@ def run(settings: tuple[ResSetting, ...], dam_duration: float | None = None,
 CSV_KEYS = ('dam_exp_err', 'front_exp_err', 'front_exp_rms', 'front_exp_bias',
             'height_exp_err', 'height_exp_rms', 'height_exp_bias', 'side_excess',
             'slosh_err', 'period_error', 'damping_ratio', 'period_s', 'period_theory_s',
-            'natural_period_s', 'amplitude_m', 'fit_quality')
+            'natural_period_s', 'amplitude_m', 'fit_quality', 'pulse_period_error',
+            'pulse_damping_ratio', 'pulse_fit_quality')
 
 
 def write_csv(rows: list[ResRow], path: Path) -> None:
@@ -224,7 +229,8 @@ def write_csv(rows: list[ResRow], path: Path) -> None:
                           for k in CSV_KEYS)])
 
 
-SIGNED = ('front_exp_bias', 'height_exp_bias', 'period_error')  # printed with their sign
+# printed with their sign
+SIGNED = ('front_exp_bias', 'height_exp_bias', 'period_error', 'pulse_period_error')
 
 
 def _fmt(x: float | None, signed: bool = False) -> str:
@@ -300,15 +306,16 @@ LEGEND = """\
   2a, *height bias* its mean (> 0: too tall). Front and height are medians over strips across
   the tank width; *side walls* the largest excess of the side strips' column over the median,
   in units of 2a, while the column stands. Targets (issue 17): front 8 %, height 0.1.
-- *sloshing* (1 m cube, 0.25 m deep, 6 deg about y for 0.25 s, then level): the water's centre
-  of mass x(t) fitted with a damped cosine from the moment the tank is level; *period err* the
-  fitted damped period over linear theory (omega^2 = g k tanh(k h), k = pi / L: 1.398 s) - 1;
-  *damping ratio* the fitted zeta (water in a 1 m tank: well under 0.01); *fit R^2* 1 - residual
-  over signal variance. Targets (issue 17): period 2 %, damping 0.02 at ~16k particles, 0.05
-  at ~2k. *mode 1 period err*, *mode 1 damping*: the same fit of the first mode alone
-  (`sloshing.mode_sloshing`: the flat water given the mode's linear-theory velocity, surface
-  amplitude 0.01 m, the tank still, fitted from t = 0), which the pulse's third mode does not
-  disturb; not part of the primary error or the wall time."""
+- *sloshing* (1 m cube, 0.25 m deep, the tank still): the first mode alone, the flat water
+  given the mode's linear-theory velocity (surface amplitude 0.01 m); the water's centre of
+  mass x(t) fitted with a damped cosine from t = 0; *period err* the fitted damped period over
+  linear theory (omega^2 = g k tanh(k h), k = pi / L: 1.398 s) - 1; *damping ratio* the fitted
+  zeta (water in a 1 m tank: well under 0.01); *fit R^2* 1 - residual over signal variance.
+  Targets (issue 17): period 2 %, damping 0.02 at ~16k particles, 0.05 at ~2k. *pulse ...*:
+  the same fit of issue 17's tilt-and-level pulse (6 deg about y for 0.25 s, then level; fitted
+  from the moment the tank is level), which also excites the third mode: where a model keeps
+  it (flip) the one-mode fit measures the mix (low R^2) and can lock on it; not part of the
+  primary error or the wall time."""
 
 
 # ------------------------------------------------------------------------------ plot

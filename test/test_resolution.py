@@ -38,8 +38,11 @@ def test_rows_measure_against_experiment_and_theory(study):
         math.sqrt((dam['front_exp_err'] ** 2 + dam['height_exp_err'] ** 2) / 2))
     slosh = rows[3].errors
     assert slosh['period_theory_s'] == pytest.approx(1.3976, abs=5e-4)
-    # beside the pulse, the first mode alone (mode_sloshing): pbf damps it, as it does the pulse
-    assert 0.05 < slosh['mode_damping_ratio'] < 1 and abs(slosh['mode_period_error']) < 0.5
+    # the first mode alone (mode_sloshing) is the primary; pbf damps it, as it does the pulse
+    assert slosh['slosh_err'] == pytest.approx(
+        math.sqrt((slosh['period_error'] ** 2 + slosh['damping_ratio'] ** 2) / 2))
+    assert 0.05 < slosh['damping_ratio'] < 1 and abs(slosh['period_error']) < 0.5
+    assert 0.05 < slosh['pulse_damping_ratio'] < 1 and abs(slosh['pulse_period_error']) < 0.5
 
 
 def test_pareto_and_defaults(study):
