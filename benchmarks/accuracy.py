@@ -189,9 +189,12 @@ def _clavet_substeps(base: tuple[int, ...], multiples: tuple[float, ...] = (1.5,
 
 
 # Resolution study radii [m]: the dam (a = 0.12 m: a / d = 4, 6, 8, 12 spacings) and the
-# sloshing case (0.25 m deep: 2-7 layers; 0.025 m is the scene default, 2,000 particles).
+# sloshing case (0.25 m deep: 3-7 layers; 0.025 m is pbf's and clavet's scene default, 2,000
+# particles); flip also at its scene default (10 layers, 16,000 particles) and at 11 layers,
+# whose still surface lies in the middle of its cells (FLIP_SLOSH_RADII).
 DAM_RADII = (0.015, 0.01, 0.0075, 0.005)
 SLOSH_RADII = (1 / 24, 1 / 32, 0.025, 1 / 56)
+FLIP_SLOSH_RADII = (*SLOSH_RADII, 0.0125, 0.25 / 22)
 
 
 def full_plan() -> Plan:
@@ -201,7 +204,7 @@ def full_plan() -> Plan:
     coff = tuple(s for s in (1, 2, 4, 8, 16) if s >= csubs[0])  # below the floor: the same run
     res = (resolution.sweep(('pbf',), DAM_RADII, SLOSH_RADII, {'pbf': (None, 8)})
            + resolution.sweep(('clavet',), DAM_RADII, SLOSH_RADII[:3], {'clavet': (None,)})
-           + resolution.sweep(('flip',), DAM_RADII, SLOSH_RADII, {'flip': (None,)}))
+           + resolution.sweep(('flip',), DAM_RADII, FLIP_SLOSH_RADII, {'flip': (None,)}))
     return Plan({
         'balls': _sweep('balls', (1, 2, 4, 8, 16, 32), (1, 2, 4, 8), (64, 32),
                         (1, 2, 4, 8, 16), 8),

@@ -151,7 +151,7 @@ CASES: tuple[Case, ...] = (
     Case('flip_largest_dt', 'FLIP dam break at the largest dt the CLI accepts (rate_hz 1: the '
          'grid CFL asks for more than max_substeps, so a substep crosses cells)',
          {'scene': 'dam_break', 'rate_hz': 1.0}, 10.0, 4.0),
-    Case('slosh_flip_60s', 'FLIP sloshing (scene slosh, 2,000 particles), 60 s after '
+    Case('slosh_flip_60s', 'FLIP sloshing (scene slosh, 16,000 particles), 60 s after '
          'the tilt: energy never above its value once level, finite',
          {'scene': 'slosh'}, 60.0, 10.0, still_from=SLOSH_STILL),
     Case('spawn_every_tick', 'a 1,000-ball block dropped every tick until the tank is full',

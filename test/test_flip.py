@@ -119,6 +119,17 @@ def test_flip_first_mode_alone_rings_with_little_damping():
     assert out['damping_ratio'] < 0.02, out
 
 
+def test_flip_first_mode_at_the_scene_default_meets_the_targets():
+    """The slosh scene's default (16,000 particles, its still surface on a cell face): the
+    first mode's period within 2 % of linear theory and its damping ratio below 0.02 (issue
+    17's targets at ~16k). With the surface in the middle of a cell (fluid_depth 0.275 at this
+    radius) the period is 2.2 % long and this fails."""
+    out = sloshing.mode_sloshing('flip', radius=Simulator(scene='slosh').cfg.radius,
+                                 duration=3.0)
+    assert out['particles'] == 16000, out
+    assert abs(out['period_error']) < 0.02 and out['damping_ratio'] < 0.02, out
+
+
 def test_flip_droplets_above_still_water_fall():
     """Drops at rest 0.12-0.16 m (3-4 cells of 0.04 m) above still water, one under the lid,
     fall to within a cell of it in 0.5 s (free fall from 0.16 m takes 0.18 s): their faces

@@ -169,12 +169,18 @@ _COMMON: dict[str, Any] = {'spawn_jitter': 0.02}
 # FLIP's substeps come from its grid CFL rule (flip.FLIP.max_substep): 1 is only a floor.
 _MODEL: dict[str, dict[str, Any]] = {'pbf': {'substeps': 2}, 'clavet': {'substeps': 8},
                                      'flip': {'substeps': 1}}
-# Per scene and model: tilt (flip) with 16,000 particles (a 40 x 40 x 10 lattice), which flip
-# keeps at 60 Hz on 2 cores (18,490 at 1.0-3.9x as the host varies; docs/perf/water.md), and
-# pour (flip) filling the same 0.25 m^3 at that spacing.
+# Per scene and model: flip's still-water scenes with 16,000 particles (a 40 x 40 x 10 lattice),
+# which flip keeps at 60 Hz on 2 cores (18,490 at 1.0-3.9x as the host varies;
+# docs/perf/water.md). Its still surface lies on a face of flip's cells (2 spacings): the
+# first sloshing mode's period is then within 0.3 % of linear theory, where a surface in the
+# middle of a cell (44 x 44 x 11, 21,296 particles) is 2.2 % long; pour fills the same
+# 0.25 m^3 at that spacing.
+FLIP_RADIUS = 0.0125  # [m]
+FLIP_PARTICLES = 40 * 40 * 10
 _SCENE_MODEL: dict[tuple[str, str], dict[str, Any]] = {
-    ('tilt', 'flip'): {'radius': 0.0125},
-    ('pour', 'flip'): {'radius': 0.0125, 'emit_max': 16000},
+    ('tilt', 'flip'): {'radius': FLIP_RADIUS},
+    ('pour', 'flip'): {'radius': FLIP_RADIUS, 'emit_max': FLIP_PARTICLES},
+    ('slosh', 'flip'): {'radius': FLIP_RADIUS},
 }
 
 # Defaults: spacings 2 r that divide the water region exactly, a few thousand particles
@@ -245,7 +251,8 @@ for _model, _suffix in MODEL_SUFFIX.items():
                      f'[{_model}]'),
         components=(*_WATER, _model),
         overrides={**_COMMON, **_MODEL[_model], 'radius': 0.025, 'fluid_depth': 0.25,
-                   'tilt_angle': 6.0, 'tilt_time': 0.5},
+                   'tilt_angle': 6.0, 'tilt_time': 0.5,
+                   **_SCENE_MODEL.get(('slosh', _model), {})},
         populate=populate_still,
         on_tick=slosh_event,
     ))
