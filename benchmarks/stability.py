@@ -12,8 +12,11 @@
 #              it the fixed-tank bound from the energy at that moment (the sloshing cases:
 #              nothing does work on the water once the tank is level again).
 # The worst ball overlap (fraction of a diameter) and, for fluids, the worst density error are
-# reported; a case also fails if its overlap has not recovered below 5 % of a diameter by the
-# end (a solver that leaves particles inside each other is not stable, just contained).
+# reported (the density each model's solver holds: pbf and clavet the SPH sum at the
+# particles, surface band excluded; flip its cells' compression, HELD_DENSITY, as it does not
+# keep the SPH sum at rest per particle); a case also fails if its overlap has not recovered
+# below 5 % of a diameter by the end (a solver that leaves particles inside each other is not
+# stable, just contained).
 
 from __future__ import annotations
 
@@ -34,6 +37,7 @@ SLOSH_STILL = (make_config({'scene': 'slosh'}).tilt_time + sloshing.SLOSH_HOLD
                + sloshing.SETTLE_AFTER_LEVEL)
 ENERGY_MARGIN = 0.01  # relative, of the initial mechanical energy above the tank floor
 RECOVERED_OVERLAP = 0.05  # final overlap must be below this fraction of a diameter
+HELD_DENSITY = {'flip': 'solver_density_error_max'}  # per fluid_model; else the SPH sum's
 
 
 @dataclass
@@ -221,9 +225,9 @@ def run_case(case: Case, quick: bool = False) -> Result:
             if e0 == 0.0:
                 ratio = m['kinetic_energy'] / margin
         res.energy_ratio = max(res.energy_ratio, ratio)
-        if fluid and m.get('density_error_max') is not None:
-            res.worst_density_error = max(res.worst_density_error or 0.0,
-                                          float(m['density_error_max']))
+        held = HELD_DENSITY.get(m.get('fluid_model'), 'density_error_max')
+        if fluid and m.get(held) is not None:
+            res.worst_density_error = max(res.worst_density_error or 0.0, float(m[held]))
         if not fluid and (k % case.overlap_every == 0 or k == ticks - 1):
             ov = _overlap(sim)
             res.worst_overlap = max(res.worst_overlap, ov)
