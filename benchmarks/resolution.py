@@ -274,6 +274,65 @@ def picks(rows: list[ResRow]) -> str:
     return '\n'.join(lines)
 
 
+# Issue 17's targets, read at each model's scene default: (case, error key, what). The
+# sloshing limits depend on the size (target_limit); WHY_NOT (per key, or per model and key)
+# says why where one is not met.
+TARGETS = (('dam_break', 'front_exp_err', 'front max'),
+           ('dam_break', 'height_exp_err', 'height max [2a]'),
+           ('slosh', 'period_error', 'first-mode period err'),
+           ('slosh', 'damping_ratio', 'first-mode damping'))
+WHY_NOT = {
+    'front_exp_err': ('every model\'s front moves further ahead of the experiment as the '
+                      'particles get finer (the resolution rows): inviscid water on free-slip '
+                      'walls, released at once (no floor friction, no release time, both of '
+                      'which slow a real front); coarse columns come closer by under-resolving '
+                      'the tip'),
+    ('pbf', 'height_exp_err'): ('XSPH drains pbf\'s column slower (docs/decisions.md, PBF '
+                                'candidates)'),
+    ('pbf', 'damping_ratio'): 'pbf\'s position-level projection damps the wave',
+    ('clavet', 'damping_ratio'): 'clavet\'s density relaxation damps the wave',
+    ('flip', 'period_error'): ('flip\'s period is up to 2.3 % long where the still surface '
+                               'lies through its cell centres (docs/decisions.md)'),
+}
+
+
+def target_limit(case: str, key: str, particles: int) -> float | None:
+    """Issue 17's limit on ``key`` for a run of ``particles`` (None: no target at that size).
+    Dam break: front 8 %, height 0.1 of 2a at every resolution. Sloshing: at ~16k the period
+    within 2 % and damping <= 0.02; at ~2k damping <= 0.05 (no period target)."""
+    if case == 'dam_break':
+        return {'front_exp_err': 0.08, 'height_exp_err': 0.10}[key]
+    fine = particles >= 10_000
+    if key == 'period_error':
+        return 0.02 if fine else None
+    return 0.02 if fine else 0.05
+
+
+def targets(rows: list[ResRow]) -> str:
+    """Markdown table: issue 17's targets at each model's scene default, met or not, and why."""
+    lines = ['| model | case | default | measure | measured | target | met |',
+             '|---|---|---|---|---|---|---|']
+    why: list[str] = []
+    for r in rows:
+        s = r.setting
+        if not s.is_default():
+            continue
+        for case, key, text in TARGETS:
+            limit = target_limit(case, key, r.particles)
+            if case != s.case or limit is None or key not in r.errors:
+                continue
+            value = abs(r.errors[key])
+            met = value <= limit
+            lines.append(f'| {s.model} | {case} | {s.label} ({r.particles} p) | {text} | '
+                         f'{value:.3f} | {limit:g} | {"yes" if met else "no"} |')
+            own = (s.model, key) in WHY_NOT
+            line = (f'{s.model} {text}: {WHY_NOT[s.model, key]}' if own
+                    else f'{text}: {WHY_NOT.get(key, "see its rows")}')
+            if not met and line not in why:
+                why.append(line)
+    return '\n'.join(lines + [''] + [f'- Not met: {w}.' for w in why])
+
+
 def markdown(rows: list[ResRow], png: str | None) -> str:
     """The resolution section of the accuracy report."""
     if not rows:
@@ -287,7 +346,8 @@ def markdown(rows: list[ResRow], png: str | None) -> str:
     if png:
         out += [f'![resolution: error against run time]({png})', '']
     out += ['Which setting to pick for a budget (the most accurate within it; primary error):',
-            '', picks(rows), '']
+            '', picks(rows), '',
+            "Issue 17's targets at the scene defaults (|error|):", '', targets(rows), '']
     for model in MODELS:
         for case in CASES:
             if not any(r.setting.model == model and r.setting.case == case for r in rows):

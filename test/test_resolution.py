@@ -62,6 +62,7 @@ def test_report_has_the_resolution_section(study):
     assert '## Resolution: error against run time' in md
     assert '### pbf dam_break' in md and '### pbf slosh' in md
     assert '| budget [wall s per sim s] |' in md
+    assert "Issue 17's targets at the scene defaults" in md
     with paths['resolution_csv'].open() as f:
         table = list(csv.DictReader(f))
     assert [int(t['particles']) for t in table] == [r.particles for r in rows]
@@ -79,3 +80,24 @@ def test_main_runs_the_resolution_study_alone(tmp_path, monkeypatch):
     assert (tmp_path / 'resolution.csv').exists() and not (tmp_path / 'accuracy.csv').exists()
     md = (tmp_path / 'resolution.md').read_text()
     assert md.startswith('# Resolution') and '--study resolution' in md
+
+
+def test_targets_at_the_defaults_say_met_or_why_not():
+    """Issue 17's limits by size, read at the scene defaults only, with the reason when not met."""
+    assert resolution.target_limit('dam_break', 'front_exp_err', 1024) == 0.08
+    assert resolution.target_limit('slosh', 'period_error', 2000) is None  # no target at 2k
+    assert resolution.target_limit('slosh', 'damping_ratio', 2000) == 0.05
+    assert resolution.target_limit('slosh', 'damping_ratio', 16000) == 0.02
+    flip = resolution.ResRow(resolution.ResSetting('flip', 'slosh', 0.0125), particles=16000,
+                             errors={'period_error': 0.003, 'damping_ratio': 0.001})
+    pbf = resolution.ResRow(resolution.ResSetting('pbf', 'slosh', 0.025), particles=2000,
+                            errors={'period_error': -0.13, 'damping_ratio': 0.156})
+    other = resolution.ResRow(resolution.ResSetting('pbf', 'slosh', 1 / 32), particles=1024,
+                              errors={'damping_ratio': 0.9})
+    out = resolution.targets([flip, pbf, other])
+    rows = [line for line in out.splitlines() if line.startswith('| flip') or
+            line.startswith('| pbf')]
+    assert len(rows) == 3  # flip period and damping, pbf damping; not the non-default row
+    assert rows[0].endswith('| yes |') and rows[1].endswith('| yes |')
+    assert '0.156 | 0.05 | no |' in rows[2]
+    assert "Not met: pbf first-mode damping: pbf's position-level projection" in out
