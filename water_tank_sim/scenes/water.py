@@ -173,7 +173,7 @@ _MODEL: dict[str, dict[str, Any]] = {'pbf': {'substeps': 2}, 'clavet': {'substep
 # which flip keeps at 60 Hz on 2 cores (18,490 at 1.0-3.9x as the host varies;
 # docs/perf/water.md). Its still surface lies on a face of flip's cells (2 spacings): the
 # first sloshing mode's period is then within 0.3 % of linear theory, where a surface in the
-# middle of a cell (44 x 44 x 11, 21,296 particles) is 2.2 % long; pour fills the same
+# middle of a cell (44 x 44 x 11, 21,296 particles) is 2.3 % long; pour fills the same
 # 0.25 m^3 at that spacing.
 FLIP_RADIUS = 0.0125  # [m]
 FLIP_PARTICLES = 40 * 40 * 10
