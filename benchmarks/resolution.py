@@ -296,6 +296,11 @@ WHY_NOT = {
 }
 
 
+OFF_PARETO = ('against the experiment a coarser dam-break column is cheaper and closer (its '
+              'front comes closer by under-resolving the tip); the scene keeps a / d = 8 '
+              'spacings across the column so that the column and its surge are resolved')
+
+
 def target_limit(case: str, key: str, particles: int) -> float | None:
     """Issue 17's limit on ``key`` for a run of ``particles`` (None: no target at that size).
     Dam break: front 8 %, height 0.1 of 2a at every resolution. Sloshing: at ~16k the period
@@ -330,6 +335,11 @@ def targets(rows: list[ResRow]) -> str:
                     else f'{text}: {WHY_NOT.get(key, "see its rows")}')
             if not met and line not in why:
                 why.append(line)
+    off = [f'{r.setting.model} {r.setting.case}' for r in rows
+           if r.setting.is_default() and not r.pareto]
+    if off:
+        why.append(f'the defaults are Pareto-best except {", ".join(off)}: '
+                   f'{OFF_PARETO}')
     return '\n'.join(lines + [''] + [f'- Not met: {w}.' for w in why])
 
 

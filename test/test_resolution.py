@@ -94,6 +94,7 @@ def test_targets_at_the_defaults_say_met_or_why_not():
                             errors={'period_error': -0.13, 'damping_ratio': 0.156})
     other = resolution.ResRow(resolution.ResSetting('pbf', 'slosh', 1 / 32), particles=1024,
                               errors={'damping_ratio': 0.9})
+    flip.pareto = True
     out = resolution.targets([flip, pbf, other])
     rows = [line for line in out.splitlines() if line.startswith('| flip') or
             line.startswith('| pbf')]
@@ -101,3 +102,4 @@ def test_targets_at_the_defaults_say_met_or_why_not():
     assert rows[0].endswith('| yes |') and rows[1].endswith('| yes |')
     assert '0.156 | 0.05 | no |' in rows[2]
     assert "Not met: pbf first-mode damping: pbf's position-level projection" in out
+    assert 'Pareto-best except pbf slosh:' in out  # flip's default is on the front
