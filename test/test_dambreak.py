@@ -78,10 +78,11 @@ def test_pbf_dam_break_against_martin_moyce():
     assert out['side_excess'] < 0.1, out
 
 
-@pytest.mark.xfail(strict=True, reason='issue 17: dam break fixed in branch water')
+@pytest.mark.xfail(strict=True, reason='issue 17, not met: every model\'s front runs ahead of '
+                   'the experiment (the resolution report\'s targets)')
 def test_pbf_dam_break_meets_the_issue_targets():
     """pbf, r = 0.0075 m (1,024 particles): front within 8 % of the experiment over its
-    published range, column height within 0.1 of 2a (today: 9.2 % and 0.117)."""
+    published range, column height within 0.1 of 2a (today: 10.0 % and 0.115)."""
     out = dambreak.dam_break('pbf', 0.0075, **DAM)
     assert out['front_exp_err'] < 0.08, out
     assert out['height_exp_err'] < 0.1, out
