@@ -51,7 +51,7 @@ from benchmarks import resolution
 from water_tank_sim.config import SPEC_BY_NAME, make_config
 from water_tank_sim.fluids import measures
 from water_tank_sim.fluids.names import scene_name
-from water_tank_sim.scenes.water import dam_measures
+from water_tank_sim.scenes.water import FLIP_RADIUS, dam_measures
 from water_tank_sim.simulator import Simulator
 
 MODELS = ('balls', 'pbf', 'clavet', 'flip')
@@ -194,7 +194,7 @@ def _clavet_substeps(base: tuple[int, ...], multiples: tuple[float, ...] = (1.5,
 # whose still surface lies in the middle of its cells (FLIP_SLOSH_RADII).
 DAM_RADII = (0.015, 0.01, 0.0075, 0.005)
 SLOSH_RADII = (1 / 24, 1 / 32, 0.025, 1 / 56)
-FLIP_SLOSH_RADII = (*SLOSH_RADII, 0.0125, 0.25 / 22)
+FLIP_SLOSH_RADII = (*SLOSH_RADII, FLIP_RADIUS, 0.25 / 22)
 
 
 def full_plan() -> Plan:

@@ -330,8 +330,8 @@ def targets(rows: list[ResRow]) -> str:
             met = value <= limit
             lines.append(f'| {s.model} | {case} | {s.label} ({r.particles} p) | {text} | '
                          f'{value:.3f} | {limit:g} | {"yes" if met else "no"} |')
-            own = (s.model, key) in WHY_NOT
-            line = (f'{s.model} {text}: {WHY_NOT[s.model, key]}' if own
+            reason = WHY_NOT.get((s.model, key))
+            line = (f'{s.model} {text}: {reason}' if reason
                     else f'{text}: {WHY_NOT.get(key, "see its rows")}')
             if not met and line not in why:
                 why.append(line)

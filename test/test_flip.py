@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from water_tank_sim.config import make_config
 from water_tank_sim.fluids import flip, sloshing
 from water_tank_sim.simulator import Simulator
 
@@ -124,7 +125,7 @@ def test_flip_first_mode_at_the_scene_default_meets_the_targets():
     first mode's period within 2 % of linear theory and its damping ratio below 0.02 (issue
     17's targets at ~16k). With the surface in the middle of a cell (fluid_depth 0.275 at this
     radius) the period is 2.2 % long and this fails."""
-    out = sloshing.mode_sloshing('flip', radius=Simulator(scene='slosh').cfg.radius,
+    out = sloshing.mode_sloshing('flip', radius=make_config({'scene': 'slosh'}).radius,
                                  duration=3.0)
     assert out['particles'] == 16000, out
     assert abs(out['period_error']) < 0.02 and out['damping_ratio'] < 0.02, out
