@@ -1,20 +1,29 @@
-"""Ball contact model: restitution, Coulomb friction and overlap projection between spheres."""
+"""Ball contact model: restitution, Coulomb friction with spin, rolling resistance and overlap
+projection between solid spheres."""
 
-# Method (sequential impulses with split position correction, cf. Catto 2005 / Erleben 2004):
+# Method (sequential impulses with warm starting and split position correction, cf. Catto 2005
+# and Box2D's solver; Erleben 2004):
 # 1. ``pair_contacts`` classifies each candidate pair (from the octree, with a skin) after the
 #    substep's drift: an *impact* (overlapping and approaching faster than the resting
-#    threshold) is resolved at once as a binary collision (-e v_n, friction) and pushed apart
-#    by e times the overlap, which together reproduce an exact constant-velocity impact inside
-#    the substep; impacts are applied pair by pair, so none can add energy (restitution as a
-#    solver target would pump energy through stacks); every contact then enters the sweeps as
-#    non-penetration only: a resting overlap gets v_n >= 0; a slow pair within the skin gets the
-#    speculative v_n >= -gap/h (if its gap could close within the substep at its approach speed
-#    plus a margin); a fast pair that is not yet touching gets no constraint (it will overlap
-#    next substep and be an impact, so its bounce keeps its energy). ``project_contacts`` runs
-#    over every candidate, so a pair that is no constraint still cannot stay overlapped.
-# 2. ``solve_contacts`` runs Gauss-Seidel sweeps over the pairs with accumulated, clamped impulses
-#    (lambda >= 0): equal and opposite impulses, so momentum is conserved to round-off in every
-#    pair; friction is limited by mu times the normal impulse of the sweep.
+#    threshold) is resolved at once as a binary collision (-e v_n, Coulomb friction at the
+#    contact point, spin included) and pushed apart by e times the overlap, which together
+#    reproduce an exact constant-velocity impact inside the substep; impacts are applied pair
+#    by pair, so none can add energy; every contact then enters the sweeps: a resting overlap
+#    gets v_n >= 0; a slow pair within the skin gets the speculative v_n >= -gap/h (if its gap
+#    could close within the substep at its approach speed plus a margin); a fast pair that is
+#    not yet touching gets no constraint (it will overlap next substep and be an impact, so its
+#    bounce keeps its energy). A contact that was one in the substep before starts from the
+#    impulses it ended with there (warm starting, ``Accumulated``): a resting pile's contacts
+#    then hold their load from the first sweep, and the sweeps only correct what changed.
+# 2. ``solve_contacts`` applies the warm start, then runs Gauss-Seidel sweeps over the wall and
+#    pair contacts with accumulated, clamped impulses: the normal impulse lambda >= 0; the
+#    friction impulse, a vector in the tangent plane acting on the relative velocity at the
+#    contact point (v_j - v_i - (r_j w_j + r_i w_i) x n), clamped to |f| <= mu lambda
+#    (Coulomb's cone), with the effective mass of two solid spheres (inertia (2/5) m r^2: the
+#    tangential response is 7/2 of the normal one); the rolling resistance, an angular impulse
+#    on the relative spin w_j - w_i, clamped to mu_r r_eff lambda (Ai et al. 2011, model A).
+#    Impulses are equal and opposite, so linear momentum is conserved to round-off in every
+#    pair, and angular momentum about the contact point too.
 # 3. ``project_contacts`` removes the remaining overlap by mass-weighted position moves that leave
 #    velocities alone (split impulse): overlaps are corrected without injecting kinetic energy,
 #    and the centre of mass does not move.
@@ -29,19 +38,24 @@ import numba as nb
 import numpy as np
 
 from .cellgrid import counting_sort
-from .walls import project_wall_particle, solve_wall_particle
+from .walls import project_wall_particle, solve_wall_particle, warm_wall_particle
 
 # Fused multiply-adds only (no reassociation, no NaN/inf assumptions): shorter dependency
 # chains in the serial sweeps; results stay deterministic on a machine.
 FMA = {'contract'}
+# A solid sphere's r^2 / I times its mass: 1 / (2/5). An impulse P at the surface changes the
+# contact point's tangential velocity by (1 + SPIN) P / m.
+SPIN = 2.5
 
 
 class Spheres(NamedTuple):
     """The particle arrays the contact kernels read and update (the state or its working
-    copies): pos, vel (cap, 3) [m, m/s, world]; radius, inv_mass (cap,) [m, 1/kg]."""
+    copies): pos, vel, omega (cap, 3) [m, m/s, rad/s, world]; radius, inv_mass (cap,)
+    [m, 1/kg]."""
 
     pos: np.ndarray
     vel: np.ndarray
+    omega: np.ndarray
     radius: np.ndarray
     inv_mass: np.ndarray
 
@@ -49,25 +63,44 @@ class Spheres(NamedTuple):
 class Contacts(NamedTuple):
     """The contacts of a substep (pair_contacts writes rows [0, m)): ci, cj (P,) int64
     particle indices; normal (P, 3): unit normal i -> j; target (P,) [m/s]: minimum relative
-    normal velocity (v_j - v_i) . n; lam (P,) [m/s]: accumulated impulses."""
+    normal velocity (v_j - v_i) . n; lam (P,) [N s]: accumulated normal impulse on j; ft (P, 3)
+    [N s, world]: accumulated friction impulse on j; fr (P, 3) [N m s, world]: accumulated
+    rolling-resistance angular impulse on j; cp (P,) int64: the contact's candidate row."""
 
     ci: np.ndarray
     cj: np.ndarray
     normal: np.ndarray
     target: np.ndarray
     lam: np.ndarray
+    ft: np.ndarray
+    fr: np.ndarray
+    cp: np.ndarray
+
+
+class Accumulated(NamedTuple):
+    """What each candidate pair's contact ended its last substep with (warm starting): lam
+    (P,), ft (P, 3), fr (P, 3) as in Contacts; stamp (P,) int64: the substep that wrote them
+    (only the substep right after it reads them)."""
+
+    lam: np.ndarray
+    ft: np.ndarray
+    fr: np.ndarray
+    stamp: np.ndarray
 
 
 class ContactParams(NamedTuple):
-    """The scalars of pair_contacts: restitution e, friction mu, v_rest [m/s] (resting
-    threshold), skin [m], h [s] (substep), v_spec [m/s] (speculative margin, see there)."""
+    """The scalars of pair_contacts: restitution e, friction mu, rolling mu_r (rolling
+    resistance: torque mu_r r_eff N), v_rest [m/s] (resting threshold), skin [m], h [s]
+    (substep), v_spec [m/s] (speculative margin, see there), stamp: this substep's number."""
 
     restitution: float
     friction: float
+    rolling: float
     v_rest: float
     skin: float
     h: float
     v_spec: float
+    stamp: int
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
@@ -92,21 +125,72 @@ def _dist2(pos, i, j):
     return dx * dx + dy * dy + dz * dz
 
 
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _slip(vel, omega, radius, i, j, nx, ny, nz):
+    """Tangential relative velocity of j against i at their contact point [m/s, world]:
+    (v_j - v_i - (r_j w_j + r_i w_i) x n) without its normal part, and v_n."""
+    ri = radius[i]
+    rj = radius[j]
+    rvx = vel[j, 0] - vel[i, 0]
+    rvy = vel[j, 1] - vel[i, 1]
+    rvz = vel[j, 2] - vel[i, 2]
+    vn = rvx * nx + rvy * ny + rvz * nz
+    sx = rj * omega[j, 0] + ri * omega[i, 0]
+    sy = rj * omega[j, 1] + ri * omega[i, 1]
+    sz = rj * omega[j, 2] + ri * omega[i, 2]
+    return (rvx - vn * nx - (sy * nz - sz * ny), rvy - vn * ny - (sz * nx - sx * nz),
+            rvz - vn * nz - (sx * ny - sy * nx), vn)
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _apply(vel, omega, radius, inv_mass, i, j, nx, ny, nz, jn, px, py, pz, mx, my, mz):
+    """Apply the impulse jn n + p on j and its opposite on i (p in the tangent plane, at the
+    contact point: it turns both), and the angular impulse m on j, -m on i."""
+    wi = inv_mass[i]
+    wj = inv_mass[j]
+    ix = jn * nx + px
+    iy = jn * ny + py
+    iz = jn * nz + pz
+    vel[i, 0] -= wi * ix
+    vel[i, 1] -= wi * iy
+    vel[i, 2] -= wi * iz
+    vel[j, 0] += wj * ix
+    vel[j, 1] += wj * iy
+    vel[j, 2] += wj * iz
+    # n x p: both balls turn the same way (r_i n x (-p) on i, -r_j n x p on j)
+    cx = ny * pz - nz * py
+    cy = nz * px - nx * pz
+    cz = nx * py - ny * px
+    gi = SPIN * wi / radius[i]  # 1 / (I r) of a solid sphere
+    gj = SPIN * wj / radius[j]
+    qi = gi / radius[i]  # 1 / I
+    qj = gj / radius[j]
+    omega[i, 0] -= gi * cx + qi * mx
+    omega[i, 1] -= gi * cy + qi * my
+    omega[i, 2] -= gi * cz + qi * mz
+    omega[j, 0] += qj * mx - gj * cx
+    omega[j, 1] += qj * my - gj * cy
+    omega[j, 2] += qj * mz - gj * cz
+
+
 @nb.njit(cache=True, error_model='numpy', fastmath=FMA)
-def pair_contacts(spheres, pi, pj, params, contacts):
-    """Classify candidate pairs after the drift, apply impact shifts, compact the contacts.
+def pair_contacts(spheres, pi, pj, params, contacts, acc):
+    """Classify candidate pairs after the drift, apply impacts, compact the contacts.
 
     Candidates may come from a neighbour list built earlier with a larger search radius
     (reused across substeps); only pairs that are a contact now are kept.
 
     Args:
-        spheres: Spheres (pos updated by impact shifts, vel by impacts).
+        spheres: Spheres (pos updated by impact shifts, vel and omega by impacts).
         pi, pj (P,) int64: candidate pairs, i < j, in a deterministic order.
-        params: ContactParams (e, mu, v_rest, skin, h, v_spec). A slow pair within the skin
-            is a speculative contact only if it could close its gap within the substep at its
-            approach speed plus v_spec (a resting pile's side neighbours, 4 % apart, are not:
-            ~80 % of its contacts, never active).
-        contacts: Contacts, out: ci, cj in candidate order, normal, target, lam zeroed.
+        params: ContactParams (e, mu, mu_r, v_rest, skin, h, v_spec, stamp). A slow pair
+            within the skin is a speculative contact only if it could close its gap within
+            the substep at its approach speed plus v_spec (a resting pile's side neighbours,
+            4 % apart, are not: ~80 % of its contacts, never active).
+        contacts: Contacts, out: ci, cj in candidate order, normal, target, cp; lam, ft, fr
+            from ``acc`` where the candidate was a resting contact in the substep before
+            (stamp - 1), zero otherwise (new contacts and impacts).
+        acc: Accumulated, read (written back by solve_contacts).
 
     Returns:
         (m, shifted): the number of contacts m (rows [0, m) of the outputs are valid), and the
@@ -114,6 +198,7 @@ def pair_contacts(spheres, pi, pj, params, contacts):
     """
     pos = spheres.pos
     vel = spheres.vel
+    omega = spheres.omega
     radius = spheres.radius
     inv_mass = spheres.inv_mass
     e = params.restitution
@@ -122,11 +207,15 @@ def pair_contacts(spheres, pi, pj, params, contacts):
     skin = params.skin
     h = params.h
     v_spec = params.v_spec
+    prev = params.stamp - 1
     ci = contacts.ci
     cj = contacts.cj
     normal = contacts.normal
     target = contacts.target
     lam = contacts.lam
+    ft = contacts.ft
+    fr = contacts.fr
+    cp = contacts.cp
     m = 0
     shifted = 0.0
     for p in range(pi.shape[0]):
@@ -151,6 +240,7 @@ def pair_contacts(spheres, pi, pj, params, contacts):
             continue
         vn = ((vel[j, 0] - vel[i, 0]) * nx + (vel[j, 1] - vel[i, 1]) * ny
               + (vel[j, 2] - vel[i, 2]) * nz)
+        warm = False
         # The tests below are written as one compare each (max/min compile to selects, and
         # a - b < 0 is exactly a < b): "overlapping" alone is a coin flip in a landing
         # block, and LLVM tests it first if it is a branch of its own (a mispredict each).
@@ -158,30 +248,23 @@ def pair_contacts(spheres, pi, pj, params, contacts):
             # Impact: a binary collision with the current velocities (Poisson/Newton for one
             # pair, e <= 1), applied pair by pair, so no impact can add energy; afterwards the
             # pair is only a non-penetration constraint for the solver sweeps.
-            wi = inv_mass[i]
-            wj = inv_mass[j]
-            wsum = wi + wj
+            wsum = inv_mass[i] + inv_mass[j]
             jn = -(1.0 + e) * vn / wsum
-            tx = vel[j, 0] - vel[i, 0] - vn * nx
-            ty = vel[j, 1] - vel[i, 1] - vn * ny
-            tz = vel[j, 2] - vel[i, 2] - vn * nz
+            tx, ty, tz, _ = _slip(vel, omega, radius, i, j, nx, ny, nz)
             vt = np.sqrt(tx * tx + ty * ty + tz * tz)
             jt = 0.0
             if vt > 0.0 and mu > 0.0:
-                jt = min(vt / wsum, mu * jn) / vt
-            vel[i, 0] += wi * (-jn * nx + jt * tx)
-            vel[i, 1] += wi * (-jn * ny + jt * ty)
-            vel[i, 2] += wi * (-jn * nz + jt * tz)
-            vel[j, 0] += wj * (jn * nx - jt * tx)
-            vel[j, 1] += wj * (jn * ny - jt * ty)
-            vel[j, 2] += wj * (jn * nz - jt * tz)
+                # Stick (the contact points' slip ends) or slide (Coulomb: mu jn)
+                jt = min(vt / ((1.0 + SPIN) * wsum), mu * jn) / vt
+            _apply(vel, omega, radius, inv_mass, i, j, nx, ny, nz, jn, -jt * tx, -jt * ty,
+                   -jt * tz, 0.0, 0.0, 0.0)
             t = 0.0
             if e > 0.0:
                 # Separate by e times the overlap too: with the bounce this is the exact
                 # constant-velocity impact inside the substep.
                 shift = -gap * e / wsum
-                a = shift * wi
-                b = shift * wj
+                a = shift * inv_mass[i]
+                b = shift * inv_mass[j]
                 shifted = max(shifted, a, b)
                 pos[i, 0] -= a * nx
                 pos[i, 1] -= a * ny
@@ -197,15 +280,67 @@ def pair_contacts(spheres, pi, pj, params, contacts):
             if min(vn + v_rest, max((v_spec - vn) * h, 0.0) - gap) < 0.0:
                 continue
             t = min(0.0, -gap / h)
+            warm = acc.stamp[p] == prev
         ci[m] = i
         cj[m] = j
         normal[m, 0] = nx
         normal[m, 1] = ny
         normal[m, 2] = nz
         target[m] = t
-        lam[m] = 0.0
+        cp[m] = p
+        if warm:
+            lam[m] = acc.lam[p]
+            # the friction impulse in today's tangent plane (the normal has turned a little)
+            fx = acc.ft[p, 0]
+            fy = acc.ft[p, 1]
+            fz = acc.ft[p, 2]
+            fn = fx * nx + fy * ny + fz * nz
+            ft[m, 0] = fx - fn * nx
+            ft[m, 1] = fy - fn * ny
+            ft[m, 2] = fz - fn * nz
+            fr[m, 0] = acc.fr[p, 0]
+            fr[m, 1] = acc.fr[p, 1]
+            fr[m, 2] = acc.fr[p, 2]
+        else:
+            lam[m] = 0.0
+            ft[m, 0] = ft[m, 1] = ft[m, 2] = 0.0
+            fr[m, 0] = fr[m, 1] = fr[m, 2] = 0.0
         m += 1
     return m, shifted
+
+
+def carry_accumulated(old_pi: np.ndarray, old_pj: np.ndarray, old: Accumulated, stamp: int,
+                      new_pi: np.ndarray, new_pj: np.ndarray, new: Accumulated,
+                      n: int) -> int:
+    """Copy the impulses of last substep's contacts (``old`` rows stamped ``stamp``) to the
+    same pairs of a new candidate list, so that a neighbour rebuild does not cold-start a
+    resting pile (every contact losing its load at once jolts the whole pile by g h).
+
+    old_pi, old_pj may be renumbered rows (a re-order), so a pair may come as i > j: its
+    normal then points the other way and the impulses on "j" change sign (lam does not).
+
+    Returns:
+        How many contacts were carried over.
+    """
+    live = np.flatnonzero(old.stamp == stamp)
+    if not len(live) or not len(new_pi):
+        return 0
+    a = old_pi[live]
+    b = old_pj[live]
+    flip = a > b
+    key = np.minimum(a, b) * n + np.maximum(a, b)
+    order = np.argsort(key, kind='stable')
+    key = key[order]
+    want = new_pi * n + new_pj
+    at = np.minimum(np.searchsorted(key, want), len(key) - 1)
+    hit = np.flatnonzero(key[at] == want)
+    src = live[order[at[hit]]]
+    sign = np.where(flip[order[at[hit]]], -1.0, 1.0)[:, None]
+    new.lam[hit] = old.lam[src]
+    new.ft[hit] = old.ft[src] * sign
+    new.fr[hit] = old.fr[src] * sign
+    new.stamp[hit] = stamp
+    return len(hit)
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
@@ -221,85 +356,128 @@ def _shock_weights(nz, wi, wj):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _solve_pair(p, vel, inv_mass, ci, cj, mu, normal, target, lam, shock):
-    i = np.uint64(ci[p])  # unsigned: no negative-index wraparound test on every access
-    j = np.uint64(cj[p])
+def _clamp3(x, y, z, limit):
+    """(x, y, z) scaled down to length at most ``limit`` (>= 0)."""
+    s2 = x * x + y * y + z * z
+    if s2 > limit * limit:
+        f = limit / np.sqrt(s2)
+        return x * f, y * f, z * f
+    return x, y, z
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _solve_pair(p, spheres, contacts, mu, mu_r):
+    """One Gauss-Seidel update of contact p: normal, then friction, then rolling resistance,
+    each an accumulated impulse clamped to its limit (lambda >= 0, Coulomb's cone, mu_r r
+    lambda)."""
+    vel = spheres.vel
+    omega = spheres.omega
+    radius = spheres.radius
+    inv_mass = spheres.inv_mass
+    i = np.uint64(contacts.ci[p])  # unsigned: no negative-index wraparound test per access
+    j = np.uint64(contacts.cj[p])
+    normal = contacts.normal
+    lam = contacts.lam
+    ft = contacts.ft
+    fr = contacts.fr
     wi = inv_mass[i]
     wj = inv_mass[j]
-    if shock:
-        wi, wj = _shock_weights(normal[p, 2], wi, wj)
     inv_wsum = 1.0 / (wi + wj)  # one divide, ahead of the chain through vel
     nx = normal[p, 0]
     ny = normal[p, 1]
     nz = normal[p, 2]
-    rvx = vel[j, 0] - vel[i, 0]
-    rvy = vel[j, 1] - vel[i, 1]
-    rvz = vel[j, 2] - vel[i, 2]
-    vn = rvx * nx + rvy * ny + rvz * nz
-    new_lam = max(lam[p] + (target[p] - vn) * inv_wsum, 0.0)
-    dl = new_lam - lam[p]
+    tx, ty, tz, vn = _slip(vel, omega, radius, i, j, nx, ny, nz)
+    old = lam[p]
+    new_lam = max(old + (contacts.target[p] - vn) * inv_wsum, 0.0)
     lam[p] = new_lam
-    if dl == 0.0:
-        return
-    vel[i, 0] -= dl * wi * nx
-    vel[i, 1] -= dl * wi * ny
-    vel[i, 2] -= dl * wi * nz
-    vel[j, 0] += dl * wj * nx
-    vel[j, 1] += dl * wj * ny
-    vel[j, 2] += dl * wj * nz
-    if dl > 0.0 and mu > 0.0:
-        tx = rvx - vn * nx
-        ty = rvy - vn * ny
-        tz = rvz - vn * nz
-        vt2 = tx * tx + ty * ty + tz * tz
-        if vt2 > 0.0:
-            # min(vt / wsum, mu dl) / vt, with one divide
-            jt = min(inv_wsum, mu * dl / np.sqrt(vt2))
-            vel[i, 0] += jt * wi * tx
-            vel[i, 1] += jt * wi * ty
-            vel[i, 2] += jt * wi * tz
-            vel[j, 0] -= jt * wj * tx
-            vel[j, 1] -= jt * wj * ty
-            vel[j, 2] -= jt * wj * tz
+    # Friction: the impulse that ends the slip (the normal impulse leaves it as it is),
+    # within the cone of the new normal impulse.
+    k = inv_wsum * (1.0 / (1.0 + SPIN))
+    ox = ft[p, 0]
+    oy = ft[p, 1]
+    oz = ft[p, 2]
+    fx, fy, fz = _clamp3(ox - tx * k, oy - ty * k, oz - tz * k, mu * new_lam)
+    ft[p, 0] = fx
+    ft[p, 1] = fy
+    ft[p, 2] = fz
+    mx = my = mz = 0.0
+    if mu_r > 0.0:
+        ri = radius[i]
+        rj = radius[j]
+        kr = 1.0 / (SPIN * (wi / (ri * ri) + wj / (rj * rj)))  # 1 / (1/I_i + 1/I_j)
+        ax = fr[p, 0]
+        ay = fr[p, 1]
+        az = fr[p, 2]
+        bx, by, bz = _clamp3(ax - (omega[j, 0] - omega[i, 0]) * kr,
+                             ay - (omega[j, 1] - omega[i, 1]) * kr,
+                             az - (omega[j, 2] - omega[i, 2]) * kr,
+                             mu_r * (ri * rj / (ri + rj)) * new_lam)
+        fr[p, 0] = bx
+        fr[p, 1] = by
+        fr[p, 2] = bz
+        mx = bx - ax
+        my = by - ay
+        mz = bz - az
+    _apply(vel, omega, radius, inv_mass, i, j, nx, ny, nz, new_lam - old, fx - ox, fy - oy,
+           fz - oz, mx, my, mz)
 
 
 @nb.njit(cache=True, error_model='numpy', fastmath=FMA)
-def solve_contacts(iterations, m, spheres, mu, contacts, wall_particles, tank, wall, shock):
-    """Gauss-Seidel sweeps over the m pair contacts, then the wall contacts, ``iterations`` x.
+def solve_contacts(iterations, m, spheres, mu, mu_r, contacts, acc, stamp, wall_particles,
+                   tank, wall):
+    """Warm start, then Gauss-Seidel sweeps over the wall and the m pair contacts.
 
-    spheres: Spheres (vel updated); contacts: Contacts from pair_contacts (lam updated);
+    spheres: Spheres (vel, omega updated); contacts: Contacts from pair_contacts (lam, ft,
+    fr updated); acc: Accumulated, written for the next substep (rows cp, with ``stamp``);
     wall_particles: the particles with a wall contact; tank: tank.TankWalls; wall:
-    walls.WallScratch (target read, lam updated); mu: friction.
+    walls.WallScratch (target read, lam, ft, fr updated); mu: friction; mu_r: rolling
+    resistance.
 
     Serial in contact order (deterministic). Pair impulses are equal and opposite, so
     momentum is conserved to round-off; walls see the pile's pushes within the same sweep,
-    which is what holds a stack up. With ``shock`` (gravity on) one more sweep follows with
-    shock propagation: it only acts on contacts still pressing together, i.e. a stack resting
-    on the floor, whose lower particles the floor supports anyway.
+    which is what holds a stack up.
     """
     pos = spheres.pos
     vel = spheres.vel
+    omega = spheres.omega
+    radius = spheres.radius
     inv_mass = spheres.inv_mass
     ci = contacts.ci
     cj = contacts.cj
     normal = contacts.normal
-    target = contacts.target
     lam = contacts.lam
+    ft = contacts.ft
+    fr = contacts.fr
     wall_normals = tank.normals
     tank_pos = tank.position
     tank_vel = tank.velocity
-    omega = tank.omega
-    wall_target = wall.target
-    wall_lam = wall.lam
-    for it in range(iterations + (1 if shock else 0)):
-        sh = it == iterations
+    tank_omega = tank.omega
+    # Warm start: what each contact pushed with in the substep before.
+    for q in range(wall_particles.shape[0]):
+        warm_wall_particle(wall_particles[q], vel, omega, radius, wall_normals, wall)
+    for p in range(m):
+        i = np.uint64(ci[p])
+        j = np.uint64(cj[p])
+        _apply(vel, omega, radius, inv_mass, i, j, normal[p, 0], normal[p, 1], normal[p, 2],
+               lam[p], ft[p, 0], ft[p, 1], ft[p, 2], fr[p, 0], fr[p, 1], fr[p, 2])
+    for _ in range(iterations):
         # Walls first, then pairs from the bottom up (candidates are sorted by height): one
         # sweep carries the floor's support up a whole stack instead of one layer.
         for q in range(wall_particles.shape[0]):
-            solve_wall_particle(wall_particles[q], pos, vel, wall_normals, tank_pos, tank_vel,
-                                omega, mu, wall_target, wall_lam)
+            solve_wall_particle(wall_particles[q], pos, vel, omega, radius, wall_normals,
+                                tank_pos, tank_vel, tank_omega, mu, mu_r, wall)
         for p in range(m):
-            _solve_pair(p, vel, inv_mass, ci, cj, mu, normal, target, lam, sh)
+            _solve_pair(p, spheres, contacts, mu, mu_r)
+    for p in range(m):
+        c = contacts.cp[p]
+        acc.lam[c] = lam[p]
+        acc.ft[c, 0] = ft[p, 0]
+        acc.ft[c, 1] = ft[p, 1]
+        acc.ft[c, 2] = ft[p, 2]
+        acc.fr[c, 0] = fr[p, 0]
+        acc.fr[c, 1] = fr[p, 1]
+        acc.fr[c, 2] = fr[p, 2]
+        acc.stamp[c] = stamp
 
 
 @nb.njit(cache=True, error_model='numpy', fastmath=FMA)

@@ -76,14 +76,23 @@ SPECS: tuple[ParamSpec, ...] = (
           lo=0.0, hi=1.0, live=True),
     _spec('friction', 0.3, 'Coulomb friction coefficient mu of contacts', lo=0.0, hi=2.0,
           live=True),
+    _spec('rolling_friction', 0.01, 'rolling resistance mu_r of ball contacts: a torque of at '
+          'most mu_r r N against the relative spin (r the contact radius, N the normal force; '
+          '0 = ideal rolling)', lo=0.0, hi=1.0, live=True),
+    _spec('sleep_speed', 0.005, 'balls fall asleep once every ball moves slower than this '
+          '(|v| + r |omega|) for sleep_time with the tank still: ticks then skip the solver '
+          'until the tank moves, a ball is spawned or a parameter changes [m/s] (0 = never)',
+          lo=0.0, hi=10.0, live=True),
+    _spec('sleep_time', 0.5, 'how long every ball must stay slower than sleep_speed before '
+          'the balls sleep [s]', lo=0.0, hi=3600.0, live=True),
     _spec('gravity', 9.81, 'gravitational acceleration along world -z [m/s^2]', lo=0.0,
           hi=2000.0, live=True),
     _spec('tank_size', (1.0, 1.0, 1.0), 'inner size of the box tank along tank x, y, z [m]',
           lo=0.01, hi=100.0, length=3),
     _spec('max_particles', 200000, 'particle capacity (spawns beyond it are dropped and counted)',
           lo=1, hi=5_000_000),
-    _spec('iterations', 1, 'contact solver iterations per substep (+1 shock-propagation '
-          'sweep; more buys nothing measurable, see bench accuracy)', lo=1, hi=200, live=True),
+    _spec('iterations', 2, 'contact solver sweeps per substep (warm started from the substep '
+          'before)', lo=1, hi=200, live=True),
     _spec('block', (10.0, 10.0, 10.0), 'particles per side of the spawn block (nx, ny, nz)',
           lo=0.0, hi=200.0, length=3),
     _spec('block_center', (0.0, 0.0, 0.15), 'default centre of the spawn block [m, tank frame]',
@@ -183,6 +192,9 @@ class Config:
     density: float
     restitution: float
     friction: float
+    rolling_friction: float
+    sleep_speed: float
+    sleep_time: float
     gravity: float
     tank_size: tuple[float, float, float]
     max_particles: int

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numba as nb
+import numpy as np
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
@@ -24,6 +25,38 @@ def kick_drift(pos, vel, n, gz, h):
         vel[i, 2] += gz * h
 
 
+@nb.njit(cache=True, parallel=True, error_model='numpy')
+def constraint_drift(pos, vel, vel0, n, h):
+    """Move each of the first n particles by half a substep of the velocity change the contact
+    sweeps gave it: x += (v - v0) h / 2 [m].
+
+    The drift (kick_drift) moved every particle by its free flight, gravity's g h^2 / 2
+    included, before the sweeps found what the contacts push back with. A contact force that
+    is constant over the substep moves a particle by its velocity change times h / 2, so this
+    makes the position agree with the solved velocity: a resting ball ends where it started
+    instead of sinking g h^2 / 2 and being projected out along the contact normals (which, on a
+    slope, ratchets a pile downhill a little every substep).
+
+    Args:
+        pos (cap, 3) [m, world]: updated. vel (cap, 3) [m/s]: after the sweeps. vel0 (cap, 3)
+            [m/s]: before them (after the impacts). h [s]: substep.
+
+    Returns:
+        The largest distance a particle moved [m] (a bound for the wall-clearance skips).
+    """
+    half = 0.5 * h
+    moved = np.zeros(n)
+    for i in nb.prange(n):
+        dx = (vel[i, 0] - vel0[i, 0]) * half
+        dy = (vel[i, 1] - vel0[i, 1]) * half
+        dz = (vel[i, 2] - vel0[i, 2]) * half
+        pos[i, 0] += dx
+        pos[i, 1] += dy
+        pos[i, 2] += dz
+        moved[i] = abs(dx) + abs(dy) + abs(dz)
+    return moved.max() if n else 0.0
+
+
 @nb.njit(cache=True, error_model='numpy')
 def max_speed(vel, n):
     """Largest particle speed [m/s] among the first n (0 when empty)."""
@@ -33,6 +66,21 @@ def max_speed(vel, n):
         if s > best:
             best = s
     return best ** 0.5
+
+
+@nb.njit(cache=True, error_model='numpy')
+def max_surface_speed(vel, omega, radius, n):
+    """Largest |v| + r |omega| among the first n particles [m/s]: a bound of the speed of any
+    point of any ball (0 when empty); NaN propagates."""
+    best = 0.0
+    for i in range(n):
+        v = np.sqrt(vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1] + vel[i, 2] * vel[i, 2])
+        w = np.sqrt(omega[i, 0] * omega[i, 0] + omega[i, 1] * omega[i, 1]
+                    + omega[i, 2] * omega[i, 2])
+        s = v + radius[i] * w
+        if not s <= best:
+            best = s
+    return best
 
 
 @nb.njit(cache=True, error_model='numpy')

@@ -125,6 +125,8 @@ class Simulator:
                                        gravity_on='gravity' in self.components)
         self._contact_state = _ContactArrays(self.cfg.max_particles, len(self.tank.offsets))
         self.substep_passes: list[Callable[[float], None]] = self._assemble()
+        # Ball scenes with contacts come to rest; sleeping skips the substeps of a still pile.
+        self._sleeps = self.fluid is None and 'contacts' in self.components
         self.check_stable(self.cfg)
         # Numba threads; None: 1 below PARALLEL_MIN (a fluid's parallel_min), else all
         self.threads: int | None = None
@@ -189,6 +191,11 @@ class Simulator:
         self._clear_valid = False
         self._contact_moved = 0.0
         self._wall_speed = 0.0
+        self._stamp = 0  # substeps of the contact solver (its warm start reads the last one's)
+        self._asleep = False
+        self._asleep_n = 0
+        self._asleep_cfg: Config | None = None
+        self._slow_time = 0.0  # how long every ball has been slower than cfg.sleep_speed [s]
         self.neighbour_builds = 0
         self._pending: _PendingSites | None = None
         self._delivered_at = -1  # the tick whose waiting sites were last looked at
@@ -281,6 +288,11 @@ class Simulator:
         if 'emitter' in self.components:
             self._emit()
         self.deliver_pending()
+        if self._asleep and not self._wakes():
+            self.tick += 1
+            self.time = self.tick / cfg.rate_hz
+            return
+        self._asleep = False
         nsub = self.substeps_for_tick()
         self.last_substeps = nsub
         h = cfg.dt / nsub
@@ -293,6 +305,47 @@ class Simulator:
         self._work_end()
         self.tick += 1
         self.time = self.tick / cfg.rate_hz
+        if self._sleeps:
+            self._settle_check()
+
+    # ----------------------------------------------------------------- sleeping
+    @property
+    def asleep(self) -> bool:
+        """True while the balls sleep: every one was slower than ``sleep_speed`` for
+        ``sleep_time`` with the tank still, so ticks skip the substeps until something wakes
+        them (see _wakes)."""
+        return self._asleep
+
+    def _settle_check(self) -> None:
+        """After an awake tick: count how long every ball's fastest surface point (|v| +
+        r |omega|) has stayed below cfg.sleep_speed, and put the tank's contents to sleep
+        (velocities and spins exactly zero) once that lasts cfg.sleep_time with the tank at
+        rest and no spawn waiting. The tank's contents are one island: a ball still moving
+        anywhere keeps every ball awake."""
+        cfg, st = self.cfg, self.state
+        if (cfg.sleep_speed <= 0.0 or st.n == 0 or self._pending is not None
+                or np.any(self.tank.omega) or np.any(self.tank.velocity)
+                or integrate.max_surface_speed(st.vel, st.omega, st.radius, st.n)
+                >= cfg.sleep_speed):
+            self._slow_time = 0.0
+            return
+        self._slow_time += cfg.dt
+        if self._slow_time >= cfg.sleep_time - 1e-9:
+            st.vel[:st.n] = 0.0
+            st.omega[:st.n] = 0.0
+            self._asleep = True
+            self._asleep_n = st.n
+            self._asleep_cfg = cfg
+            self._slow_time = 0.0
+
+    def _wakes(self) -> bool:
+        """Whether sleeping balls must wake this tick: the tank moves, particles were added
+        or are waiting to be, the configuration changed, or a ball was given a velocity."""
+        st = self.state
+        return bool(np.any(self.tank.omega) or np.any(self.tank.velocity)
+                    or st.n != self._asleep_n or self._pending is not None
+                    or self.cfg is not self._asleep_cfg
+                    or integrate.max_surface_speed(st.vel, st.omega, st.radius, st.n) > 0.0)
 
     def run(self, duration: float) -> None:
         """Step for ``duration`` simulated seconds (rounded to whole ticks)."""
@@ -324,25 +377,33 @@ class Simulator:
         if w is st or w.capacity < n:
             w = self._w = _Work(st.capacity)
         w.n, w.min_radius = n, st.min_radius
-        permute.gather_rows(self._order, n, st.pos, st.vel, st.radius, st.inv_mass, w.pos,
-                            w.vel, w.radius, w.inv_mass)
+        permute.gather_rows(self._order, n, st.pos, st.vel, st.omega, st.radius, st.inv_mass,
+                            w.pos, w.vel, w.omega, w.radius, w.inv_mass)
 
     def _work_end(self) -> None:
-        """Scatter the working copies' positions and velocities back to the state's rows."""
+        """Scatter the working copies' positions, velocities and spins back to the state's
+        rows."""
         if self._w is self.state:
             return
         w = self._w
-        permute.scatter_rows(self._order, self.state.n, w.pos, w.vel, self.state.pos,
-                             self.state.vel)
+        permute.scatter_rows(self._order, self.state.n, w.pos, w.vel, w.omega, self.state.pos,
+                             self.state.vel, self.state.omega)
 
-    def _reorder(self, cell: float) -> None:
-        """Re-gather the working copies (and the per-particle wall scratch) in cell order."""
+    def _reorder(self, cell: float) -> np.ndarray:
+        """Re-gather the working copies (and the per-particle wall scratch) in cell order.
+
+        Returns:
+            (n,) int64: the new working row of each old one.
+        """
         w, n, cs = self._w, self._w.n, self._contact_state
         q = cellgrid.spatial_order(w.pos[:n], cell)
-        for a in (w.pos, w.vel, w.radius, w.inv_mass, cs.wall_target, cs.wall_lam, cs.near,
-                  cs.clear):
+        for a in (w.pos, w.vel, w.omega, w.radius, w.inv_mass, cs.wall_target, cs.wall_lam,
+                  cs.wall_ft, cs.wall_fr, cs.near, cs.clear):
             a[:n] = a[q]
         self._order = self._order[q]
+        moved_to = np.empty(n, np.int64)
+        moved_to[q] = np.arange(n)
+        return moved_to
 
     def _gz(self) -> float:
         return -self.cfg.gravity if 'gravity' in self.components else 0.0
@@ -374,14 +435,15 @@ class Simulator:
                          + 1e-12)
             params = walls.WallParams(self._gz(), self.cfg.restitution, self.cfg.friction,
                                       self._v_rest(h), self._skin(), h)
-            walls.wall_contacts(st.pos, st.vel, st.radius, st.n, tk.walls(), params, cs.walls(),
-                                reach)
+            walls.wall_contacts(st.pos, st.vel, st.omega, st.radius, st.n, tk.walls(), params,
+                                cs.walls(), reach)
             self._contact_moved = 0.0  # what the contact passes move particles by (_pass_clamp)
 
     def _pass_wall_solve(self, h: float) -> None:
         with self.timer('walls'):
             st, tk, cs = self._w, self.tank, self._contact_state
-            walls.solve_walls(st.pos, st.vel, st.n, tk.walls(), self.cfg.friction, cs.walls())
+            walls.solve_walls(st.pos, st.vel, st.omega, st.radius, st.n, tk.walls(),
+                              self.cfg.friction, self.cfg.rolling_friction, cs.walls())
 
     def _pass_contacts(self, h: float) -> None:
         st, tk, cs, cfg = self._w, self.tank, self._contact_state, self.cfg
@@ -395,9 +457,15 @@ class Simulator:
             if (cand is None or cand.n != n
                     or integrate.pair_drift_bound(st.pos, cand.pos_at_build, n) > cand.margin):
                 margin = VERLET_MARGIN * st.min_radius
+                old = cand if cand is not None and cand.n == n else None
+                old_pi = old_pj = None
+                if old is not None:
+                    old_pi, old_pj = old.pi, old.pj
                 if st is not self.state and (cand is None
                                              or self.neighbour_builds % REORDER_EVERY == 0):
-                    self._reorder(2.0 * st.min_radius + skin + margin)
+                    moved_to = self._reorder(2.0 * st.min_radius + skin + margin)
+                    if old is not None:  # the old pairs in the new row numbers
+                        old_pi, old_pj = moved_to[old_pi], moved_to[old_pj]
                 pi, pj = octree.pairs(st.pos, st.radius, n, extra=skin + margin, sort=False)
                 if len(pi) and 'gravity' in self.components:
                     # Solve order: bottom-up along gravity, in layers of half a radius (stable:
@@ -405,21 +473,30 @@ class Simulator:
                     order = balls.height_order(st.pos, pi, pj, 0.5 * st.min_radius)
                     pi, pj = pi[order], pj[order]
                 cand = self._candidates = _Candidates(pi, pj, st.pos[:n].copy(), margin, n)
+                if old is not None:
+                    balls.carry_accumulated(old_pi, old_pj, old.acc, self._stamp, pi, pj,
+                                            cand.acc, n)
                 if len(pi):  # the most pairs any particle is in (bounds its moves: _pass_clamp)
                     cand.most_pairs = int((np.bincount(pi, minlength=n)
                                            + np.bincount(pj, minlength=n)).max())
                 self.neighbour_builds += 1
         with self.timer('contact_solve'):
             cand.ensure_scratch()
-            spheres = balls.Spheres(st.pos, st.vel, st.radius, st.inv_mass)
-            params = balls.ContactParams(cfg.restitution, cfg.friction, self._v_rest(h), skin, h,
-                                         SPECULATIVE_SPEED * self._v_rest(h))
+            spheres = balls.Spheres(st.pos, st.vel, st.omega, st.radius, st.inv_mass)
+            self._stamp += 1
+            params = balls.ContactParams(cfg.restitution, cfg.friction, cfg.rolling_friction,
+                                         self._v_rest(h), skin, h,
+                                         SPECULATIVE_SPEED * self._v_rest(h), self._stamp)
             contacts = cand.contacts()
-            m, shifted = balls.pair_contacts(spheres, cand.pi, cand.pj, params, contacts)
+            m, shifted = balls.pair_contacts(spheres, cand.pi, cand.pj, params, contacts,
+                                             cand.acc)
             touching = cs.touching[:walls.touching(cs.wall_target, cs.near, n, cs.touching)]
             tank = tk.walls()
-            balls.solve_contacts(cfg.iterations, m, spheres, cfg.friction, contacts, touching,
-                                 tank, cs.walls(), self._gz() != 0.0)
+            vel0 = cs.vel0[:n]
+            vel0[:] = st.vel[:n]
+            balls.solve_contacts(cfg.iterations, m, spheres, cfg.friction, cfg.rolling_friction,
+                                 contacts, cand.acc, self._stamp, touching, tank, cs.walls())
+            drifted = integrate.constraint_drift(st.pos, st.vel, vel0, n, h)
         with self.timer('projection'):
             # Sweep until the worst overlap is below 1 % of the smallest radius: deep stacks need
             # more sweeps than the velocity solve's iterations (bounded, so a tick always ends).
@@ -432,8 +509,8 @@ class Simulator:
                                                   self._gz() != 0.0)
             # No particle moved further than its pairs times the largest move per pair (the
             # touching ones also moved into the walls, but wall_contacts marked them unknown).
-            self._contact_moved = (cand.most_pairs * (shifted + projected) * (1 + 1e-6)
-                                   + 1e-12)
+            self._contact_moved = ((cand.most_pairs * (shifted + projected) + drifted)
+                                   * (1 + 1e-6) + 1e-12)
 
     def _pass_clamp(self, h: float) -> None:
         with self.timer('walls'):
@@ -791,20 +868,23 @@ class _Candidates:
         self.margin = margin
         self.n = n
         self.most_pairs = 0  # the most pairs any one particle is in
-        self.ci = self.cj = self.normal = self.target = self.lam = None
+        self._contacts: balls.Contacts | None = None
+        # What each candidate's contact ended the last substep with (warm starting); a new
+        # list starts cold.
+        p = len(pi)
+        self.acc = balls.Accumulated(np.zeros(p), np.zeros((p, 3)), np.zeros((p, 3)),
+                                     np.full(p, -2, np.int64))
 
     def ensure_scratch(self) -> None:
-        if self.ci is None:
+        if self._contacts is None:
             p = len(self.pi)
-            self.ci = np.empty(p, dtype=np.int64)
-            self.cj = np.empty(p, dtype=np.int64)
-            self.normal = np.empty((p, 3))
-            self.target = np.empty(p)
-            self.lam = np.empty(p)
+            self._contacts = balls.Contacts(
+                np.empty(p, np.int64), np.empty(p, np.int64), np.empty((p, 3)), np.empty(p),
+                np.empty(p), np.empty((p, 3)), np.empty((p, 3)), np.empty(p, np.int64))
 
     def contacts(self) -> balls.Contacts:
         """The contact scratch as pair_contacts and solve_contacts take it."""
-        return balls.Contacts(self.ci, self.cj, self.normal, self.target, self.lam)
+        return self._contacts
 
 
 class _Work:
@@ -816,6 +896,7 @@ class _Work:
         self.min_radius = 0.0
         self.pos = np.zeros((capacity, 3))
         self.vel = np.zeros((capacity, 3))
+        self.omega = np.zeros((capacity, 3))
         self.radius = np.zeros(capacity)
         self.inv_mass = np.zeros(capacity)
 
@@ -826,11 +907,15 @@ class _ContactArrays:
     def __init__(self, capacity: int, walls_count: int) -> None:
         self.wall_target = np.empty((capacity, walls_count))
         self.wall_lam = np.zeros((capacity, walls_count))
+        self.wall_ft = np.zeros((capacity, walls_count, 3))
+        self.wall_fr = np.zeros((capacity, walls_count, 3))
         self.touching = np.empty(capacity, np.int64)  # particles with a wall contact
+        self.vel0 = np.empty((capacity, 3))  # velocities before the contact sweeps
         self.near = np.zeros(capacity, np.uint8)  # within the skin of a wall (wall_contacts)
         # Wall clearance [m] at the end of the last substep (clamp_inside), valid within a tick.
         self.clear = np.full(capacity, -np.inf)
 
     def walls(self) -> walls.WallScratch:
         """The wall-contact scratch as the wall kernels take it."""
-        return walls.WallScratch(self.wall_target, self.wall_lam, self.near, self.clear)
+        return walls.WallScratch(self.wall_target, self.wall_lam, self.wall_ft, self.wall_fr,
+                                 self.near, self.clear)

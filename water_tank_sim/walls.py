@@ -4,8 +4,9 @@
 # ``n . x - d >= r``. A particle that went through a wall while approaching faster than the
 # resting threshold is *reflected* exactly as a constant-velocity impact inside the substep
 # would have left it: position mirrored by (1 + e) times the penetration, relative normal
-# velocity -e v_n, Coulomb friction limited by the normal impulse. Slow (resting) contacts are
-# projected onto the plane and become velocity constraints ``v_n >= 0`` for the contact solver,
+# velocity -e v_n, Coulomb friction at the contact point (spin included) limited by the normal
+# impulse. Slow (resting) contacts become velocity constraints ``v_n >= 0`` for the contact
+# solver, with friction and rolling resistance (warm started from the substep before),
 # so piles are held up by the solver, not by switching gravity off. Contacts within a small skin
 # become speculative constraints ``v_n >= -gap / h`` (the next drift may close the gap but not
 # cross it). Wall velocity is the tank's rigid motion at the contact, ``v_tank + omega x r``.
@@ -26,13 +27,18 @@ NO_CONTACT = -1.0e30  # a constraint v_n >= NO_CONTACT never acts
 class WallScratch(NamedTuple):
     """Per-particle wall contact state of a substep (simulator._ContactArrays holds it).
 
-    target (cap, M): minimum relative normal velocity per wall, or NO_CONTACT; lam (cap, M):
-    accumulated normal velocity change; near (cap,) uint8: within the skin of some wall;
-    clear (cap,) [m]: a lower bound of each particle's clearance (see wall_contacts).
+    target (cap, M): minimum relative normal velocity per wall, or NO_CONTACT; lam (cap, M)
+    [m/s]: accumulated normal velocity change; ft (cap, M, 3) [m/s, world]: accumulated
+    velocity change by friction; fr (cap, M, 3) [rad/s, world]: accumulated spin change by
+    rolling resistance; near (cap,) uint8: within the skin of some wall; clear (cap,) [m]: a
+    lower bound of each particle's clearance (see wall_contacts). A resting contact keeps lam,
+    ft and fr from the substep before (warm starting).
     """
 
     target: np.ndarray
     lam: np.ndarray
+    ft: np.ndarray
+    fr: np.ndarray
     near: np.ndarray
     clear: np.ndarray
 
@@ -48,6 +54,11 @@ class WallParams(NamedTuple):
     v_rest: float
     skin: float
     h: float
+
+
+# A solid sphere's r^2 / I times its mass (balls.SPIN): a friction impulse at the surface
+# changes the contact point's velocity by (1 + SPIN) times the centre's.
+SPIN = 2.5
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
@@ -74,18 +85,20 @@ def _clearance(pos, i, r, normals, offsets):
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def wall_contacts(pos, vel, radius, n, tank, params, scratch, reach):
+def wall_contacts(pos, vel, omega, radius, n, tank, params, scratch, reach):
     """Impacts, projections and the wall constraints of one substep.
 
     Args:
-        pos (cap, 3) [m, world], vel (cap, 3) [m/s, world], radius (cap,) [m]: state, updated.
+        pos (cap, 3) [m, world], vel (cap, 3) [m/s, world], omega (cap, 3) [rad/s, world],
+            radius (cap,) [m]: state, updated.
         n: live particles.
         tank: tank.TankWalls (world-frame planes and the tank's rigid motion).
         params: WallParams (gz for the in-substep impact time, restitution e, friction mu,
             v_rest, skin, substep h).
         scratch: WallScratch, written here:
             target (cap, M) out: minimum relative normal velocity per wall, or NO_CONTACT.
-            lam (cap, M) out: accumulated normal velocity change, zeroed here.
+            lam, ft, fr out: kept for a resting contact that was one in the substep before
+                (warm starting), zeroed for the others.
             near (cap,) uint8 out: 1 if the particle is within the skin of some wall; the
                 rows of target and lam are only written (and only meaningful) for those.
             clear (cap,) in/out [m]: in, a lower bound of each particle's clearance (min over
@@ -99,7 +112,7 @@ def wall_contacts(pos, vel, radius, n, tank, params, scratch, reach):
     offsets = tank.offsets
     tank_pos = tank.position
     tank_vel = tank.velocity
-    omega = tank.omega
+    tank_omega = tank.omega
     gz = params.gz
     e = params.restitution
     mu = params.friction
@@ -108,6 +121,8 @@ def wall_contacts(pos, vel, radius, n, tank, params, scratch, reach):
     h = params.h
     target = scratch.target
     lam = scratch.lam
+    ft = scratch.ft
+    fr = scratch.fr
     near = scratch.near
     clear = scratch.clear
     m = normals.shape[0]
@@ -124,13 +139,14 @@ def wall_contacts(pos, vel, radius, n, tank, params, scratch, reach):
         # Test the others first, write nothing for the far ones.
         c = _clearance(pos, i, r, normals, offsets)
         far = c >= skin
+        was_near = near[i] != 0  # then target holds the last substep's contacts
         near[i] = 0 if far else 1
         if far:
             clear[i] = c
             continue
         clear[i] = -np.inf
         for k in range(m):
-            lam[i, k] = 0.0
+            warm = was_near and target[i, k] != NO_CONTACT
             nx = normals[k, 0]
             ny = normals[k, 1]
             nz = normals[k, 2]
@@ -139,7 +155,7 @@ def wall_contacts(pos, vel, radius, n, tank, params, scratch, reach):
                 target[i, k] = NO_CONTACT
                 continue
             wx, wy, wz = wall_velocity(pos[i, 0], pos[i, 1], pos[i, 2], tank_pos, tank_vel,
-                                       omega)
+                                       tank_omega)
             rvx = vel[i, 0] - wx
             rvy = vel[i, 1] - wy
             rvz = vel[i, 2] - wz
@@ -159,35 +175,112 @@ def wall_contacts(pos, vel, radius, n, tank, params, scratch, reach):
                 pos[i, 0] += shift * nx
                 pos[i, 1] += shift * ny
                 pos[i, 2] += shift * nz
-                tx = rvx - vn * nx
-                ty = rvy - vn * ny
-                tz = rvz - vn * nz
+                # Coulomb friction on the contact point's slip (spin included): it ends
+                # (the ball leaves rolling) or is cut by mu times the normal change.
+                tx, ty, tz = _wall_slip(rvx, rvy, rvz, vn, omega, i, r, nx, ny, nz,
+                                        tank_omega)
                 vt = np.sqrt(tx * tx + ty * ty + tz * tz)
-                keep = 0.0
+                f = 0.0
                 if vt > 0.0:
-                    keep = max(0.0, vt - mu * (1.0 + e) * (-vn_c)) / vt
-                vel[i, 0] = wx + tx * keep + vn_new * nx
-                vel[i, 1] = wy + ty * keep + vn_new * ny
-                vel[i, 2] = wz + tz * keep + vn_new * nz
+                    f = min(vt / (1.0 + SPIN), mu * (1.0 + e) * (-vn_c)) / vt
+                vel[i, 0] = wx + rvx - vn * nx + vn_new * nx
+                vel[i, 1] = wy + rvy - vn * ny + vn_new * ny
+                vel[i, 2] = wz + rvz - vn * nz + vn_new * nz
+                _wall_push(vel, omega, i, r, nx, ny, nz, -f * tx, -f * ty, -f * tz)
                 target[i, k] = 0.0  # bounced; the sweeps only keep it out of the wall
+                warm = False
             elif s < 0.0:
-                pos[i, 0] -= s * nx
-                pos[i, 1] -= s * ny
-                pos[i, 2] -= s * nz
+                # Resting: the sweeps stop it (v_n >= 0), and the contact's push moves it back
+                # out by the depth the drift sank it (integrate.constraint_drift); what is left
+                # the projection and clamp_inside remove.
                 target[i, k] = 0.0
             elif vn >= -v_rest:
                 target[i, k] = -s / h
             else:
                 target[i, k] = NO_CONTACT
+            if not warm:
+                lam[i, k] = 0.0
+                for c3 in range(3):
+                    ft[i, k, c3] = 0.0
+                    fr[i, k, c3] = 0.0
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def solve_wall_particle(i, pos, vel, normals, tank_pos, tank_vel, omega, mu, target, lam):
+def _wall_slip(rvx, rvy, rvz, vn, omega, i, r, nx, ny, nz, tank_omega):
+    """Tangential slip of ball i against the wall at its contact point x - r n [m/s]: the
+    relative velocity of the centres (rv, its normal part vn) less r (w - W) x n, W the
+    tank's angular velocity."""
+    ox = omega[i, 0] - tank_omega[0]
+    oy = omega[i, 1] - tank_omega[1]
+    oz = omega[i, 2] - tank_omega[2]
+    return (rvx - vn * nx - r * (oy * nz - oz * ny), rvy - vn * ny - r * (oz * nx - ox * nz),
+            rvz - vn * nz - r * (ox * ny - oy * nx))
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _wall_push(vel, omega, i, r, nx, ny, nz, dx, dy, dz):
+    """A tangential velocity change d of ball i's centre by a force at its contact point
+    x - r n: it turns the ball by -(SPIN / r) n x d."""
+    vel[i, 0] += dx
+    vel[i, 1] += dy
+    vel[i, 2] += dz
+    g = SPIN / r
+    omega[i, 0] -= g * (ny * dz - nz * dy)
+    omega[i, 1] -= g * (nz * dx - nx * dz)
+    omega[i, 2] -= g * (nx * dy - ny * dx)
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def warm_wall_particle(i, vel, omega, radius, normals, scratch):
+    """Apply what particle i's wall contacts pushed with in the substep before (warm start:
+    lam n + ft on the centre, ft's turn and fr on the spin)."""
+    target = scratch.target
+    lam = scratch.lam
+    ft = scratch.ft
+    fr = scratch.fr
+    r = radius[i]
+    for k in range(normals.shape[0]):
+        if target[i, k] == NO_CONTACT:
+            continue
+        nx = normals[k, 0]
+        ny = normals[k, 1]
+        nz = normals[k, 2]
+        # the friction part in today's tangent plane (the tank may have turned)
+        fx = ft[i, k, 0]
+        fy = ft[i, k, 1]
+        fz = ft[i, k, 2]
+        fn = fx * nx + fy * ny + fz * nz
+        fx -= fn * nx
+        fy -= fn * ny
+        fz -= fn * nz
+        ft[i, k, 0] = fx
+        ft[i, k, 1] = fy
+        ft[i, k, 2] = fz
+        lk = lam[i, k]
+        vel[i, 0] += lk * nx
+        vel[i, 1] += lk * ny
+        vel[i, 2] += lk * nz
+        _wall_push(vel, omega, i, r, nx, ny, nz, fx, fy, fz)
+        omega[i, 0] += fr[i, k, 0]
+        omega[i, 1] += fr[i, k, 1]
+        omega[i, 2] += fr[i, k, 2]
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def solve_wall_particle(i, pos, vel, omega, radius, normals, tank_pos, tank_vel, tank_omega,
+                        mu, mu_r, scratch):
     """One Gauss-Seidel update of particle i's wall constraints ``v_rel . n >= target``.
 
-    The accumulated change ``lam`` stays >= 0 (a wall only pushes); friction is limited by mu
-    times this update's normal change.
+    The accumulated normal change ``lam`` stays >= 0 (a wall only pushes); the friction
+    change, on the slip at the contact point, stays within mu lam (Coulomb's cone); rolling
+    resistance, on the spin relative to the tank, within 5/2 mu_r lam / r (a torque
+    mu_r r N on a solid sphere).
     """
+    target = scratch.target
+    lam = scratch.lam
+    ft = scratch.ft
+    fr = scratch.fr
+    r = radius[i]
     for k in range(normals.shape[0]):
         t = target[i, k]
         if t == NO_CONTACT:
@@ -195,48 +288,73 @@ def solve_wall_particle(i, pos, vel, normals, tank_pos, tank_vel, omega, mu, tar
         nx = normals[k, 0]
         ny = normals[k, 1]
         nz = normals[k, 2]
-        wx, wy, wz = wall_velocity(pos[i, 0], pos[i, 1], pos[i, 2], tank_pos, tank_vel, omega)
+        wx, wy, wz = wall_velocity(pos[i, 0], pos[i, 1], pos[i, 2], tank_pos, tank_vel,
+                                   tank_omega)
         rvx = vel[i, 0] - wx
         rvy = vel[i, 1] - wy
         rvz = vel[i, 2] - wz
         vn = rvx * nx + rvy * ny + rvz * nz
-        new_lam = max(lam[i, k] + (t - vn), 0.0)
-        dl = new_lam - lam[i, k]
+        old = lam[i, k]
+        new_lam = max(old + (t - vn), 0.0)
         lam[i, k] = new_lam
-        if dl == 0.0:
-            continue
+        dl = new_lam - old
         vel[i, 0] += dl * nx
         vel[i, 1] += dl * ny
         vel[i, 2] += dl * nz
-        if dl > 0.0 and mu > 0.0:
-            # Tangential relative velocity is unchanged by the normal push.
-            tx = rvx - vn * nx
-            ty = rvy - vn * ny
-            tz = rvz - vn * nz
-            vt = np.sqrt(tx * tx + ty * ty + tz * tz)
-            if vt > 0.0:
-                f = min(vt, mu * dl) / vt
-                vel[i, 0] -= f * tx
-                vel[i, 1] -= f * ty
-                vel[i, 2] -= f * tz
+        # Friction: the change that ends the slip (the normal push leaves it as it is),
+        # within the cone of the new normal change.
+        tx, ty, tz = _wall_slip(rvx, rvy, rvz, vn, omega, i, r, nx, ny, nz, tank_omega)
+        ox = ft[i, k, 0]
+        oy = ft[i, k, 1]
+        oz = ft[i, k, 2]
+        k1 = 1.0 / (1.0 + SPIN)
+        fx, fy, fz = _clamp3(ox - tx * k1, oy - ty * k1, oz - tz * k1, mu * new_lam)
+        ft[i, k, 0] = fx
+        ft[i, k, 1] = fy
+        ft[i, k, 2] = fz
+        _wall_push(vel, omega, i, r, nx, ny, nz, fx - ox, fy - oy, fz - oz)
+        if mu_r > 0.0:
+            ax = fr[i, k, 0]
+            ay = fr[i, k, 1]
+            az = fr[i, k, 2]
+            bx, by, bz = _clamp3(ax - (omega[i, 0] - tank_omega[0]),
+                                 ay - (omega[i, 1] - tank_omega[1]),
+                                 az - (omega[i, 2] - tank_omega[2]),
+                                 SPIN * mu_r * new_lam / r)
+            fr[i, k, 0] = bx
+            fr[i, k, 1] = by
+            fr[i, k, 2] = bz
+            omega[i, 0] += bx - ax
+            omega[i, 1] += by - ay
+            omega[i, 2] += bz - az
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _clamp3(x, y, z, limit):
+    """(x, y, z) scaled down to length at most ``limit`` (>= 0)."""
+    s2 = x * x + y * y + z * z
+    if s2 > limit * limit:
+        f = limit / np.sqrt(s2)
+        return x * f, y * f, z * f
+    return x, y, z
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def solve_walls(pos, vel, n, tank, mu, scratch):
+def solve_walls(pos, vel, omega, radius, n, tank, mu, mu_r, scratch):
     """One sweep of every particle's wall constraints (independent per particle: parallel);
     particles not ``near`` a wall (see wall_contacts) have none. tank: TankWalls; mu:
-    friction; scratch: WallScratch from wall_contacts (target, lam updated; near read)."""
+    friction; mu_r: rolling resistance; scratch: WallScratch from wall_contacts (target, lam,
+    ft, fr updated; near read)."""
     normals = tank.normals
     tank_pos = tank.position
     tank_vel = tank.velocity
-    omega = tank.omega
-    target = scratch.target
-    lam = scratch.lam
+    tank_omega = tank.omega
     near = scratch.near
     for i in nb.prange(n):
         if near[i]:
-            solve_wall_particle(i, pos, vel, normals, tank_pos, tank_vel, omega, mu, target,
-                                lam)
+            warm_wall_particle(i, vel, omega, radius, normals, scratch)
+            solve_wall_particle(i, pos, vel, omega, radius, normals, tank_pos, tank_vel,
+                                tank_omega, mu, mu_r, scratch)
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
