@@ -356,6 +356,29 @@ def _shock_weights(nz, wi, wj):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
+def _shock_pair(p, vel, inv_mass, ci, cj, normal, target, lam):
+    """The normal row of contact p with the lower particle of a stacked pair held fixed
+    (_shock_weights); friction and spin are left as the sweeps solved them."""
+    i = np.uint64(ci[p])
+    j = np.uint64(cj[p])
+    nx = normal[p, 0]
+    ny = normal[p, 1]
+    nz = normal[p, 2]
+    wi, wj = _shock_weights(nz, inv_mass[i], inv_mass[j])
+    vn = ((vel[j, 0] - vel[i, 0]) * nx + (vel[j, 1] - vel[i, 1]) * ny
+          + (vel[j, 2] - vel[i, 2]) * nz)
+    new_lam = max(lam[p] + (target[p] - vn) / (wi + wj), 0.0)
+    dl = new_lam - lam[p]
+    lam[p] = new_lam
+    vel[i, 0] -= dl * wi * nx
+    vel[i, 1] -= dl * wi * ny
+    vel[i, 2] -= dl * wi * nz
+    vel[j, 0] += dl * wj * nx
+    vel[j, 1] += dl * wj * ny
+    vel[j, 2] += dl * wj * nz
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
 def _clamp3(x, y, z, limit):
     """(x, y, z) scaled down to length at most ``limit`` (>= 0)."""
     s2 = x * x + y * y + z * z
@@ -424,14 +447,14 @@ def _solve_pair(p, spheres, contacts, mu, mu_r):
 
 @nb.njit(cache=True, error_model='numpy', fastmath=FMA)
 def solve_contacts(iterations, m, spheres, mu, mu_r, contacts, acc, stamp, wall_particles,
-                   tank, wall):
+                   tank, wall, shock):
     """Warm start, then Gauss-Seidel sweeps over the wall and the m pair contacts.
 
     spheres: Spheres (vel, omega updated); contacts: Contacts from pair_contacts (lam, ft,
     fr updated); acc: Accumulated, written for the next substep (rows cp, with ``stamp``);
     wall_particles: the particles with a wall contact; tank: tank.TankWalls; wall:
     walls.WallScratch (target read, lam, ft, fr updated); mu: friction; mu_r: rolling
-    resistance.
+    resistance; shock: one more sweep of the normal rows with shock propagation (gravity on).
 
     Serial in contact order (deterministic). Pair impulses are equal and opposite, so
     momentum is conserved to round-off; walls see the pile's pushes within the same sweep,
@@ -468,6 +491,13 @@ def solve_contacts(iterations, m, spheres, mu, mu_r, contacts, acc, stamp, wall_
                                 tank_pos, tank_vel, tank_omega, mu, mu_r, wall)
         for p in range(m):
             _solve_pair(p, spheres, contacts, mu, mu_r)
+    if shock:
+        # One more sweep of the normal rows with shock propagation: it only acts on contacts
+        # still pressing together, i.e. a stack resting on the floor, whose lower particles the
+        # floor supports anyway; a landing stack is held up in one bottom-up pass instead of
+        # being compressed layer by layer (the projection would need O(layers^2) sweeps).
+        for p in range(m):
+            _shock_pair(p, vel, inv_mass, ci, cj, normal, contacts.target, lam)
     for p in range(m):
         c = contacts.cp[p]
         acc.lam[c] = lam[p]

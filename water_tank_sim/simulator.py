@@ -495,7 +495,8 @@ class Simulator:
             vel0 = cs.vel0[:n]
             vel0[:] = st.vel[:n]
             balls.solve_contacts(cfg.iterations, m, spheres, cfg.friction, cfg.rolling_friction,
-                                 contacts, cand.acc, self._stamp, touching, tank, cs.walls())
+                                 contacts, cand.acc, self._stamp, touching, tank, cs.walls(),
+                                 self._gz() != 0.0)
             drifted = integrate.constraint_drift(st.pos, st.vel, vel0, n, h)
         with self.timer('projection'):
             # Sweep until the worst overlap is below 1 % of the smallest radius: deep stacks need
