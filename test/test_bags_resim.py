@@ -91,3 +91,21 @@ def test_a_format_1_bag_resims_under_its_scenes_new_names(tmp_path):
     assert report.ok and report.compared == 15, report.summary()
     with pytest.raises(ConfigError, match="'tilt_flip' is now called 'tilt'"):
         make_config({'scene': 'tilt_flip'})
+
+
+def test_a_ball_bag_from_before_spin_is_refused_with_the_reason(tmp_path):
+    """Format 2 recorded balls without spin: resim says so instead of reporting a mismatch
+    (a water bag of format 2 still re-simulates, as the format-1 test shows for format 1)."""
+    from water_tank_sim.bags.layout import FORMAT_2
+
+    bag = tmp_path / 'balls'
+    assert cli.main(['run', '--scene', 'cube_drop', '--duration', '0.1', '--set',
+                     'block=[2,2,2]', '--bag', str(bag)]) == 0
+    assert resim(bag).ok
+    meta = load_metadata(bag / 'metadata.yaml')
+    payload = json.loads(meta['custom_data'][CUSTOM_DATA_KEY])
+    payload['format'] = FORMAT_2
+    meta['custom_data'][CUSTOM_DATA_KEY] = json.dumps(payload)
+    dump_metadata(bag, meta)
+    with pytest.raises(ResimError, match='when balls had no spin'):
+        resim(bag)

@@ -152,3 +152,15 @@ def test_a_dropped_block_collapses_instead_of_standing_as_a_cube():
     top = float((st.pos[:st.n, 2] + st.radius[:st.n]).max()) - FLOOR
     assert top < 0.40
     assert sim.metrics()['contained']
+
+
+def test_the_cloud_can_carry_each_balls_angular_speed():
+    """cloud_fields 'spin': |omega| [rad/s] per ball, in id order, next to the velocity."""
+    from water_tank_sim import outputs
+    from water_tank_sim.node_params import parse_cloud_fields
+
+    sim = _empty()
+    sim.spawn(np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0]]))
+    sim.state.omega[:2] = [[3.0, 4.0, 0.0], [0.0, 0.0, -2.0]]
+    cols = outputs.particle_columns(sim, parse_cloud_fields('rgb,speed,spin'), 'auto', 2.0)
+    np.testing.assert_allclose(cols['extra']['spin'], [5.0, 2.0])

@@ -498,6 +498,11 @@ def solve_contacts(iterations, m, spheres, mu, mu_r, contacts, acc, stamp, wall_
         # being compressed layer by layer (the projection would need O(layers^2) sweeps).
         for p in range(m):
             _shock_pair(p, vel, inv_mass, ci, cj, normal, contacts.target, lam)
+    # The walls have the last word: a ball wedged between a wall and the pile leaves the sweeps
+    # with no velocity into the wall (the pairs' updates after the walls' can leave some).
+    for q in range(wall_particles.shape[0]):
+        solve_wall_particle(wall_particles[q], pos, vel, omega, radius, wall_normals,
+                            tank_pos, tank_vel, tank_omega, mu, mu_r, wall)
     for p in range(m):
         c = contacts.cp[p]
         acc.lam[c] = lam[p]

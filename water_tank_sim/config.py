@@ -76,7 +76,7 @@ SPECS: tuple[ParamSpec, ...] = (
           lo=0.0, hi=1.0, live=True),
     _spec('friction', 0.3, 'Coulomb friction coefficient mu of contacts', lo=0.0, hi=2.0,
           live=True),
-    _spec('rolling_friction', 0.01, 'rolling resistance mu_r of ball contacts: a torque of at '
+    _spec('rolling_friction', 0.02, 'rolling resistance mu_r of ball contacts: a torque of at '
           'most mu_r r N against the relative spin (r the contact radius, N the normal force; '
           '0 = ideal rolling)', lo=0.0, hi=1.0, live=True),
     _spec('sleep_speed', 0.005, 'balls fall asleep once every ball moves slower than this '

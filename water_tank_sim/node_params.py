@@ -16,7 +16,8 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('color_max', 2.0, 'speed [m/s] or depth [m] at the top of the colour map',
               lo=1e-6, hi=1000.0, live=True),
     ParamSpec('cloud_fields', 'rgb,speed', 'comma-separated particle cloud fields after x,y,z: '
-              'rgb, speed, velocity (vx,vy,vz), id, radius', live=True),
+              'rgb, speed, velocity (vx,vy,vz), id, radius, spin (|omega| of a ball [rad/s])',
+              live=True),
     ParamSpec('status_period', 1.0, 'seconds between status log lines and diagnostics (0 = off)',
               lo=0.0, hi=3600.0, live=True),
     ParamSpec('record', '', 'record to this rosbag2 directory (empty: no recording)'),
@@ -34,7 +35,7 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
               'machine only; 0.0.0.0 serves every network the machine is on)'),
 )
 
-CLOUD_FIELD_CHOICES = ('rgb', 'speed', 'velocity', 'id', 'radius')
+CLOUD_FIELD_CHOICES = ('rgb', 'speed', 'velocity', 'id', 'radius', 'spin')
 
 
 def parse_cloud_fields(text: str) -> tuple[str, ...]:

@@ -80,6 +80,9 @@ def particle_columns(sim: Simulator, fields: tuple[str, ...], color_mode: str,
         extra['id'] = st.ids[:n].astype(np.uint32)
     if 'radius' in fields:
         extra['radius'] = st.radius[:n].astype(np.float32)
+    if 'spin' in fields:  # angular speed |omega| [rad/s]
+        w = st.omega[:n]
+        extra['spin'] = np.sqrt(np.einsum('ij,ij->i', w, w)).astype(np.float32)
     if extra:
         out['extra'] = extra
     return out

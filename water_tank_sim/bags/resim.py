@@ -28,7 +28,7 @@ from ..scenes.water import BAG1_NAMES
 from ..simulator import Simulator
 from .errors import ResimError
 from .info import deserialize, open_bag, read_events, read_payload
-from .layout import EVENT_KINDS, FORMAT_1, KIND_TOPIC
+from .layout import EVENT_KINDS, FORMAT_1, FORMAT_2, KIND_TOPIC
 from .record import HeadlessRecorder, RunClock
 from .writer import METADATA, load_metadata
 
@@ -165,6 +165,12 @@ class _Run:
             msg = f'{path}: the recorded configuration is not valid here: {exc}'
             raise ResimError(msg) from None
         self.sim = Simulator(cfg)
+        if self.format in (FORMAT_1, FORMAT_2) and self.sim.fluid is None:
+            msg = (f'{path}: recorded as {self.format}, when balls had no spin; today\'s balls '
+                   f'roll and come to rest, so scene {cfg.scene!r} cannot be re-simulated bit '
+                   f'for bit from it. Record the run again (`water-tank replay` still plays '
+                   f'this bag)')
+            raise ResimError(msg)
         self.clock = RunClock(cfg.rate_hz)
         self.set_options(dict(payload.get('node_options') or {}))
         self.inputs = inputs
