@@ -133,5 +133,5 @@ def qualify(key: str, namespace: str = '/', node: str = NODE_NAME) -> str:
 
 __all__ = ['CONFIG', 'CUSTOM_DATA_KEY', 'EVENTS', 'EVENT_KINDS', 'FORMAT', 'FORMAT_1', 'FORMAT_2',
            'INPUTS', 'INPUT_KINDS', 'KIND_TOPIC', 'NODE_NAME', 'OUTPUTS', 'QOS_CLOCK',
-           'QOS_DEFAULT', 'QOS_EVENTS', 'QOS_INPUT', 'QOS_LATCHED', 'SERVICE_KINDS', 'TOPICS', 'TOPIC_BY_KEY',
-           'QosSpec', 'TopicSpec', 'qualify']
+           'QOS_DEFAULT', 'QOS_EVENTS', 'QOS_INPUT', 'QOS_LATCHED', 'SERVICE_KINDS', 'TOPICS',
+           'TOPIC_BY_KEY', 'QosSpec', 'TopicSpec', 'qualify']
