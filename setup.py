@@ -18,8 +18,10 @@ setup(
     ],
     install_requires=['setuptools', 'numpy', 'numba'],
     # `pip install -e '.[peers]'`: SPlisHSPlasH for `water-tank bench perf`'s peer rows (its
-    # import needs the system libGLdispatch.so.0: apt-get install libglvnd0); not in make test.
-    extras_require={'peers': ['pysplishsplash==2.19.*']},
+    # import needs the system libGLdispatch.so.0: apt-get install libglvnd0), MuJoCo (mujoco)
+    # and PyBullet (pybullet) for its balls_peers rows (benchmarks/ball_peers.py); not in make
+    # test.
+    extras_require={'peers': ['pysplishsplash==2.19.*', 'mujoco', 'pybullet']},
     zip_safe=True,
     maintainer='water_tank_sim developers',
     maintainer_email='dev@water-tank-sim.invalid',

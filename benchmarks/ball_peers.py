@@ -7,7 +7,8 @@
 # the protocol. The subprocesses stay alive between phases: perf.py runs phase by phase, ours
 # then each peer, so that load on this shared machine hits every contender alike.
 # What is the same: the box tank's inner size and centre (tank frame = the peers' world frame),
-# the n sphere centres (our Simulator's lattice, spacing 2 r * 1.02, with its seeded jitter),
+# the n sphere centres (our Simulator's lattice, spacing 2 r * 1.02, with its seeded jitter;
+# n is what it spawns for a k-block: k = 20 gives 5,832 = 18^3, as 20 layers do not fit),
 # radius r, density (so mass), gravity 9.81 m/s^2 along tank -z, friction mu 0.3 and restitution
 # e 0.5 of every contact, the phases in sim time (falling, level, tilting 30 deg about x at
 # 2 rad/s from rest, tilted), the 1/60 s tick at which phases end and states are sampled.
@@ -26,13 +27,16 @@
 #     off; solref (0.02 s, dampratio z) with z = -ln e / sqrt(pi^2 + ln^2 e) = 0.215 for e = 0.5
 #     (its default dampratio 1 is a critically damped, non-bouncing contact); friction
 #     (0.3, 0.005, 0.0001) on every geom (MuJoCo takes the max of the two: 0.3); <size
-#     memory> MJ_MEMORY_PER_BALL bytes per ball (its own estimate cannot be allocated at 6k
-#     balls; too little arena drops constraints: its warnings are reported).
-#   - PyBullet (its defaults unless said): DIRECT, one multibody per sphere (GEOM_SPHERE), 50
-#     solver iterations, sequential impulses with split impulse and its ERP, restitution
-#     velocity threshold 0.2 m/s, sleeping off, no rolling or spinning friction. Bullet
+#     memory> MJ_MEMORY_PER_BALL bytes per ball (the arena it sizes itself could not be
+#     allocated for 8,000 balls, and too small an arena drops constraints: its warnings, e.g.
+#     CNSTRFULL, are reported in the row's note).
+#   - PyBullet (its defaults unless said): DIRECT, one multibody per sphere (GEOM_SPHERE) made
+#     with batchPositions, its sequential-impulse solver with 50 iterations, its ERP and
+#     restitution velocity threshold, sleeping off, no rolling or spinning friction. Bullet
 #     combines a pair's friction and restitution as the product of the two bodies' values:
 #     every body gets sqrt(0.3) and sqrt(0.5), so every contact has 0.3 and 0.5.
+#     One ball dropped 0.3 m onto the floor (2.3 m/s) rebounds with e 0.49 in MuJoCo (its
+#     soft contact), 0.55 in PyBullet (its position correction adds a little).
 #   - rolling resistance: ours cfg.rolling_friction (0.01) resists a rolling ball; the peers
 #     have none (the pile spreads further and rolling balls on the tilted floor keep going).
 #   - sleeping: ours skips the substeps of a still pile (cfg.sleep_speed); the peers never sleep.
@@ -62,7 +66,8 @@ PHASES = ('falling', 'level', 'tilting', 'tilted')
 MJ_DT = 0.002  # [s] MuJoCo's step (its default)
 BULLET_DT = 1.0 / 240.0  # [s] PyBullet's step (its default)
 WALL_HALF = 0.05  # [m] half thickness of the peers' wall boxes
-MJ_MEMORY_PER_BALL = 400_000  # [bytes] MuJoCo's arena per ball (Newton's factor at 6k: ~2 GB)
+MJ_MEMORY_PER_BALL = 400_000  # [bytes] MuJoCo's arena per ball (Newton used 2.3 GB on a
+# touching 8,000-ball lattice: its Hessian's factor)
 MJ_MEMORY_MIN = 256 * 2 ** 20  # [bytes]
 TILT_DEG = 30.0  # [deg] about tank x
 TILT_RATE = 2.0  # [rad/s] our cfg.max_angular_speed at its default
@@ -164,9 +169,6 @@ class OursScene:
     """Our Simulator behind the Scene protocol: the tank tilted by its driver at tilt_start."""
 
     def __init__(self, sim: Any, case: dict[str, Any]) -> None:
-        from water_tank_sim.simulator import Simulator
-
-        assert isinstance(sim, Simulator)
         self.sim = sim
         self.case = case
         self.steps = 0
@@ -386,16 +388,20 @@ def run_phase(scene: Scene, case: dict[str, Any], index: int, deadline: float,
         t_next = k / rate
         if scene.time >= t_next - EPS:
             continue
+        if time.perf_counter() > deadline:
+            stopped = True
+            break
         w0 = time.perf_counter()
         ok = scene.advance(t_next, deadline)
         wall += time.perf_counter() - w0
         if not ok:
             stopped = True
             break
-        if t_next >= t_end - REST_WINDOW - EPS or t_next >= t_end - DRIFT_WINDOW - EPS:
+        resting = t_next >= t_end - REST_WINDOW - EPS
+        if resting or (not rec.com and t_next >= t_end - DRIFT_WINDOW - EPS):
             pos, vel = scene.sample()
             rec.last_pos = pos
-            if t_next >= t_end - REST_WINDOW - EPS:
+            if resting:
                 rec.speeds.append(np.linalg.norm(vel, axis=1))
             if not rec.com or t_next >= t_end - EPS:
                 rec.com.append((t_next, pos.mean(axis=0)))
@@ -501,8 +507,10 @@ class PeerProcess:
                    MKL_NUM_THREADS='1')
         env['PYTHONPATH'] = os.pathsep.join(filter(None, [root, env.get('PYTHONPATH')]))
         try:
+            # cwd: the case's (temporary) folder, where MuJoCo writes its MUJOCO_LOG.TXT
             self.proc = subprocess.Popen([sys.executable, '-m', __name__, peer, case_path],
-                                         env=env, stdin=subprocess.PIPE,
+                                         env=env, cwd=str(Path(case_path).parent),
+                                         stdin=subprocess.PIPE,
                                          stdout=subprocess.PIPE, stderr=self._err)
         except OSError as exc:
             self.error = f'{peer} did not start: {exc}'
@@ -527,7 +535,9 @@ class PeerProcess:
         elif not reply:
             code = proc.wait()
             self._err.seek(0)
-            tail = ' '.join(self._err.read().decode(errors='replace').strip().splitlines()[-2:])
+            lines = [x.strip() for x in self._err.read().decode(errors='replace').splitlines()
+                     if x.strip(' ^~\t')]  # not the traceback's carets
+            tail = ' '.join(lines[-2:])
             self.error = f'{self.peer} exited {code}: {tail[-300:]}'
         else:
             return json.loads(reply)

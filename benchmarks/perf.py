@@ -27,12 +27,19 @@
 #   water    the real-time factor at 60 Hz of the water scenes as they are configured at run
 #            time (their model and defaults; only the radius scaled to the particle count):
 #            tilt still and sloshing, dam break; (1/60 s) / (median tick + cloud).
+#   balls_peers  simulated seconds per wall second of our cube_drop ball scene (k^3 balls,
+#            default 10^3) and of MuJoCo and PyBullet on the same centres (ball_peers.py), by
+#            phase (falling, level, tilting 30 deg, tilted), interleaved phase by phase (ours,
+#            then each peer, each peer a live subprocess), 1 thread each, each capped in wall
+#            time; then the rest speeds (90th percentile, max) over the last 0.5 s and the
+#            centre of mass drift over the last 1 s.
 
 from __future__ import annotations
 
 import argparse
 import copy
 import csv
+import json
 import math
 import os
 import subprocess
@@ -48,7 +55,7 @@ from water_tank_sim import octree, scenes
 from water_tank_sim.config import make_config
 from water_tank_sim.fluids.names import MODEL_SUFFIX, scene_name
 from water_tank_sim.simulator import Simulator
-from benchmarks import peers
+from benchmarks import ball_peers, peers
 
 BYTES_PER_PARTICLE_SUBSTEP = 112
 
@@ -392,6 +399,99 @@ def bench_peers(sizes: list[int], ticks: dict[int, int], threads: tuple[int, ...
     return rows
 
 
+def bench_balls_peers(block: int, end: float, cap: float,
+                      names: tuple[str, ...] = ball_peers.DEFAULT_PEERS, quick: bool = False,
+                      workdir: str | None = None) -> list[dict]:
+    """Our cube_drop scene (a block x block x block lattice of r = 2.5 cm balls in the 1 m box)
+    and the ball peers ``names`` on the same centres, phase by phase (ball_peers.schedule up to
+    ``end`` s of sim time), interleaved: each phase ours, then each peer. One thread each; each
+    contender may step for ``cap`` s of wall time in all, and its row says how far it got.
+
+    Returns:
+        One row per contender: who, version, n, dt_s (mean step [s]), setup_s (build [s],
+        not timed in the phases), the sim s per wall s of each phase (columns named after
+        ball_peers.PHASES) and in total, reached_s, the rest measures (speed_p90, speed_max
+        [m/s], com_drift_m [m], escaped) and a note saying why a row is short.
+    """
+    threads = nb.get_num_threads()
+    nb.set_num_threads(1)
+    rows: dict[str, dict] = {}
+    procs: dict[str, ball_peers.PeerProcess] = {}
+    try:
+        ball_peers.warm_up()
+        w0 = time.perf_counter()
+        sim = Simulator(scene='cube_drop', block=(block, block, block))
+        sim.threads = 1
+        setup = time.perf_counter() - w0
+        phases = ball_peers.schedule(end, quick, sim.cfg.rate_hz)
+        t_end = phases[-1][2]
+        case = ball_peers.ball_case(sim, phases, cap)
+        rows['ours'] = {'who': 'ours', 'version': 'water_tank_sim', 'n': case['n'],
+                        'setup_s': setup}
+        with tempfile.TemporaryDirectory(dir=workdir) as tmp:
+            path = Path(tmp) / 'case.json'
+            path.write_text(json.dumps(case))
+            for name in names:
+                row = rows[name] = {'who': name, 'version': ball_peers.peer_version(name),
+                                    'n': case['n']}
+                why = ball_peers.unavailable(name)
+                if why is None:
+                    proc = ball_peers.PeerProcess(name, str(path), cap)
+                    res = proc.ready()
+                    why = res.get('error')
+                    if why is None:
+                        procs[name] = proc
+                        row.update(setup_s=res['setup_s'], dt_s=res['dt_s'])
+                if why is not None:
+                    row['note'] = why
+            ours = ball_peers.OursScene(sim, case)
+            rec = ball_peers.Record()
+            used = 0.0
+            walls: dict[str, list[tuple[float, float]]] = {k: [] for k in rows}
+            for i, (phase, _, _) in enumerate(phases):
+                res = ball_peers.run_phase(ours, case, i, time.perf_counter() + cap - used, rec)
+                used += res['wall_s']
+                res['steps'] = ours.steps
+                results = {'ours': res}
+                for name, proc in list(procs.items()):
+                    results[name] = proc.phase(i)
+                for who, res in results.items():
+                    row = rows[who]
+                    if 'error' in res:
+                        row['note'] = res['error']
+                        procs.pop(who).close()
+                        continue
+                    if res['sim_s'] > 0:
+                        row[phase] = res['sim_per_wall']
+                        walls[who].append((res['sim_s'], res['wall_s']))
+                    row['reached_s'] = res['reached_s']
+                    if res.get('steps') and row['reached_s'] > 0:
+                        row['dt_s'] = row['reached_s'] / res['steps']
+                    if res.get('warnings'):
+                        row['note'] = f'its warnings: {res["warnings"]}'
+            ends = {'ours': ball_peers.rest_measures(case, rec)}
+            for name, proc in procs.items():
+                ends[name] = proc.end()
+            for who, res in ends.items():
+                row = rows[who]
+                if 'error' in res:
+                    row['note'] = res['error']
+                    continue
+                row.update({k: v for k, v in res.items() if k != 'steps'})
+                if row.get('reached_s', 0.0) < t_end - 1e-9:
+                    why = (f'did not reach {t_end:g} s in {cap:g} s of wall time (reached '
+                           f'{row.get("reached_s", 0.0):.3g} s)')
+                    row['note'] = '; '.join(filter(None, [why, row.get('note')]))
+            for who, w in walls.items():
+                if w:
+                    rows[who]['total'] = sum(a for a, _ in w) / sum(b for _, b in w)
+    finally:
+        for proc in procs.values():
+            proc.close()
+        nb.set_num_threads(threads)
+    return [{k: r[k] for k in BALL_PEER_COLS if k in r} for r in rows.values()]
+
+
 def _cloud_s(sim: Simulator, repeat: int) -> float:
     """Seconds to build and serialise the node's PointCloud2 of ``sim`` (best of repeat)."""
     import msg_adapters as ma
@@ -501,7 +601,10 @@ PEER_COLS = ['who', 'method', 'threads', 'n', 'sim_per_wall', 'over_PBF', 'targe
              'note']
 WATER_COLS = ['scene', 'state', 'model', 'n', 'radius', 'substeps', 'tick_median_s', 'cloud_s',
               'rtf_60hz', 'target', 'us_per_particle_substep']
-SECTIONS = ('search', 'steps', 'node', 'peers', 'water', 'startup')
+BALL_PEER_COLS = (['who', 'version', 'n', 'dt_s', 'setup_s'] + list(ball_peers.PHASES)
+                  + ['total', 'reached_s', 'speed_p90', 'speed_max', 'com_drift_m', 'escaped',
+                     'note'])
+SECTIONS = ('search', 'steps', 'node', 'peers', 'balls_peers', 'water', 'startup')
 
 
 def _peer_section(peer: list[dict], skipped: str | None) -> str:
@@ -520,6 +623,15 @@ def main(argv: list[str] | None = None) -> int:
                    help=f'comma-separated sections to run, of {",".join(SECTIONS)}')
     p.add_argument('--peer-boundary', choices=sorted(peers.BOUNDARIES), default='volume',
                    help="SPlisHSPlasH's walls: volume maps (its default) or boundary particles")
+    p.add_argument('--ball-block', type=int, default=None,
+                   help='balls_peers: balls per block edge (k: k^3 balls; default 10, quick 5)')
+    p.add_argument('--ball-end', type=float, default=None,
+                   help='balls_peers: sim time [s] of the run (default 8, quick 2.5)')
+    p.add_argument('--ball-cap', type=float, default=None,
+                   help='balls_peers: wall time [s] each contender may step (default 300, '
+                        'quick 60)')
+    p.add_argument('--ball-peers', default=','.join(ball_peers.DEFAULT_PEERS),
+                   help=f'balls_peers: comma-separated, of {",".join(ball_peers.PEERS)}')
     args = p.parse_args(argv)
     only = {x.strip() for x in args.only.split(',') if x.strip()}
     bad = only - set(SECTIONS)
@@ -589,6 +701,20 @@ def main(argv: list[str] | None = None) -> int:
         print(_peer_section(peer, skipped))
         md.append('### Dam break vs SPlisHSPlasH (sim s per wall s)\n\n'
                   + _peer_section(peer, skipped))
+    ballp: list[dict] = []
+    if 'balls_peers' in only:
+        k = args.ball_block or (5 if args.quick else 10)
+        end = args.ball_end or (2.5 if args.quick else 8.0)
+        cap = args.ball_cap or (60.0 if args.quick else 300.0)
+        names = tuple(x.strip() for x in args.ball_peers.split(',') if x.strip())
+        ballp = bench_balls_peers(k, end, cap, names, quick=args.quick)
+        head = (f'Ball scene (cube_drop, {ballp[0]["n"]} balls) in sim s per wall s by phase: '
+                f'ours vs {", ".join(names)} (same centres, interleaved phase by phase, '
+                f'1 thread, cap {cap:g} s each)')
+        print(f'\n## {head}\n')
+        print(ball_peers.DIFFERENCES + '\n\n' + _table(ballp, BALL_PEER_COLS))
+        md.append(f'### {head}\n\n' + ball_peers.DIFFERENCES + '\n\n'
+                  + _table(ballp, BALL_PEER_COLS))
     water: list[dict] = []
     if 'water' in only:
         if args.quick:
@@ -610,7 +736,7 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         for name, rows in (('search', search), ('steps', steps), ('node', node),
-                           ('peers', peer), ('water', water)):
+                           ('peers', peer), ('balls_peers', ballp), ('water', water)):
             if rows:
                 _write_csv(out / f'{name}.csv', rows)
         (out / 'perf.md').write_text('\n\n'.join(md) + '\n')

@@ -107,8 +107,9 @@ def test_a_sleeping_pile_wakes_when_the_tank_moves_or_a_ball_comes():
 
 @pytest.mark.slow
 def test_eight_thousand_balls_rest_after_the_drop_and_a_tilt():
-    """8,000 balls (20x20x20): the drop and the 30 deg tilt, the same criteria for 60 s."""
-    sim = Simulator(scene='cube_drop', block=(20, 20, 20))
+    """8,000 balls (20x20x20, r = 12.5 mm): the drop and the 30 deg tilt, the same criteria
+    for 60 s."""
+    sim = Simulator(scene='cube_drop', block=(20, 20, 20), radius=0.0125)
     _rests(sim, 60.0)
     _tilt(sim, *TILTS[0])
     sim.run(0.4)

@@ -177,7 +177,7 @@ def test_wall_clearance_skips_are_exact(scene, reorder, elastic, monkeypatch):
             true = true_clearance(pos, radius, n, normals, offsets)
             seen['not_a_bound'] += int(np.count_nonzero(clear[:n] > true))
 
-        def walls_spy(pos, vel, radius, n, tank, params, scratch, reach):
+        def walls_spy(pos, vel, omega, radius, n, tank, params, scratch, reach):
             normals, offsets = tank.normals, tank.offsets
             skin, h, clear = params.skin, params.h, scratch.clear
             if not use_clear:
@@ -191,7 +191,7 @@ def test_wall_clearance_skips_are_exact(scene, reorder, elastic, monkeypatch):
                 seen['walls_wrong'] += int(np.count_nonzero(skip & (true < skin)))
                 seen['without_reach'] += int(np.count_nonzero(
                     (clear[:n] - drift >= skin) & (true < skin)))
-            out = wall_contacts(pos, vel, radius, n, tank, params, scratch, reach)
+            out = wall_contacts(pos, vel, omega, radius, n, tank, params, scratch, reach)
             if use_clear:
                 check_bound(pos, radius, n, normals, offsets, clear)
             return out
@@ -279,11 +279,15 @@ def test_speculative_contacts_only_where_the_gap_can_close():
         pos = np.array([[0.0, 0.0, 0.0], [(2.0 + gap) * r, 0.0, 0.0]])
         vel = np.array([[v_approach, 0.0, 0.0], [0.0, 0.0, 0.0]])
         out = balls.Contacts(ci=np.empty(1, np.int64), cj=np.empty(1, np.int64),
-                             normal=np.empty((1, 3)), target=np.empty(1), lam=np.empty(1))
-        params = balls.ContactParams(restitution=0.5, friction=0.3, v_rest=v_rest,
-                                     skin=0.1 * r, h=h, v_spec=2 * v_rest)
-        return balls.pair_contacts(balls.Spheres(pos, vel, rad, inv_mass), np.array([0]),
-                                   np.array([1]), params, out)[0]
+                             normal=np.empty((1, 3)), target=np.empty(1), lam=np.empty(1),
+                             ft=np.empty((1, 3)), fr=np.empty((1, 3)),
+                             cp=np.empty(1, np.int64))
+        acc = balls.Accumulated(np.zeros(1), np.zeros((1, 3)), np.zeros((1, 3)),
+                                np.full(1, -2, np.int64))
+        params = balls.ContactParams(restitution=0.5, friction=0.3, rolling=0.0, v_rest=v_rest,
+                                     skin=0.1 * r, h=h, v_spec=2 * v_rest, stamp=1)
+        spheres = balls.Spheres(pos, vel, np.zeros((2, 3)), rad, inv_mass)
+        return balls.pair_contacts(spheres, np.array([0]), np.array([1]), params, out, acc)[0]
 
     assert contacts(0.04, 0.0) == 0
     assert contacts(0.005, 0.0) == 1
@@ -312,12 +316,14 @@ def test_cell_order_keeps_rows_and_physics(monkeypatch):
     assert a._order is not None and not np.array_equal(a._order, np.arange(n))
     np.testing.assert_array_equal(np.sort(a._order), np.arange(n))
     np.testing.assert_array_equal(a.state.ids[:n], plain.state.ids[:n])
-    # Another sweep order changes the result by round-off, which impacts amplify in places
-    # within 0.5 s; a particle in the wrong row would be a diameter or more off.
+    # Another sweep order changes the result by round-off, which the landing block's
+    # collapse (balls rolling off one another: an unstable equilibrium) amplifies to a few
+    # percent of a radius within 0.5 s; a particle in the wrong row would be a diameter (the
+    # lattice spacing) or more off.
     d = np.linalg.norm(a.state.pos[:n] - plain.state.pos[:n], axis=1) / plain.cfg.radius
     print('row displacement vs plain order / r: median %.2e, p99 %.2e, max %.2e'
           % (np.median(d), np.quantile(d, 0.99), d.max()))
-    assert np.median(d) < 1e-6 and d.max() < 0.05
+    assert np.median(d) < 0.05 and d.max() < 0.5
     for k, v in a.state.copy_arrays().items():
         np.testing.assert_array_equal(v, b.state.copy_arrays()[k])
     m = a.metrics()
@@ -519,13 +525,15 @@ def test_wall_kernels_write_through_their_bundles():
     vel = np.zeros((n, 3))
     rad = np.full(n, 0.01)
     sc = walls.WallScratch(target=np.empty((n, 6)), lam=np.ones((n, 6)),
+                           ft=np.ones((n, 6, 3)), fr=np.ones((n, 6, 3)),
                            near=np.zeros(n, np.uint8), clear=np.full(n, -np.inf))
+    omega = np.zeros((n, 3))
     params = walls.WallParams(gz=-9.81, restitution=0.5, friction=0.2, v_rest=0.04, skin=0.01,
                               h=1.0 / 240)
-    walls.wall_contacts(pos, vel, rad, n, tk.walls(), params, sc, np.inf)
+    walls.wall_contacts(pos, vel, omega, rad, n, tk.walls(), params, sc, np.inf)
     np.testing.assert_allclose(sc.clear[[0, 2]], [0.49, 0.29])
     assert list(sc.near) == [0, 1, 0] and sc.clear[1] == -np.inf
-    assert np.all(sc.lam[1] == 0.0)
+    assert np.all(sc.lam[1] == 0.0) and np.all(sc.ft[1] == 0.0) and np.all(sc.fr[1] == 0.0)
     vel[1, 2] = -1.0
-    walls.solve_walls(pos, vel, n, tk.walls(), 0.2, sc)
+    walls.solve_walls(pos, vel, omega, rad, n, tk.walls(), 0.2, 0.0, sc)
     assert vel[1, 2] > -1.0  # the floor constraint acted

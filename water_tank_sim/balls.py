@@ -38,7 +38,8 @@ import numba as nb
 import numpy as np
 
 from .cellgrid import counting_sort
-from .walls import project_wall_particle, solve_wall_particle, warm_wall_particle
+from .walls import (project_wall_particle, solve_wall_friction, solve_wall_normal,
+                    warm_wall_particle)
 
 # Fused multiply-adds only (no reassociation, no NaN/inf assumptions): shorter dependency
 # chains in the serial sweeps; results stay deterministic on a machine.
@@ -86,6 +87,18 @@ class Accumulated(NamedTuple):
     ft: np.ndarray
     fr: np.ndarray
     stamp: np.ndarray
+
+
+class SolveParams(NamedTuple):
+    """The scalars of solve_contacts: iterations (sweeps), friction mu, rolling mu_r, stamp
+    (this substep's number, written with the impulses), shock (one more sweep of the normal
+    rows with shock propagation: gravity on)."""
+
+    iterations: int
+    friction: float
+    rolling: float
+    stamp: int
+    shock: bool
 
 
 class ContactParams(NamedTuple):
@@ -143,11 +156,18 @@ def _slip(vel, omega, radius, i, j, nx, ny, nz):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _apply(vel, omega, radius, inv_mass, i, j, nx, ny, nz, jn, px, py, pz, mx, my, mz):
-    """Apply the impulse jn n + p on j and its opposite on i (p in the tangent plane, at the
-    contact point: it turns both), and the angular impulse m on j, -m on i."""
-    wi = inv_mass[i]
-    wj = inv_mass[j]
+def _apply(spheres, i, j, n, jn, p, m):
+    """Apply the impulse jn n + p on j and its opposite on i (n the unit normal i -> j, p in
+    the tangent plane, at the contact point: it turns both), and the angular impulse m on j,
+    -m on i (n, p, m 3-tuples, world frame)."""
+    vel = spheres.vel
+    omega = spheres.omega
+    radius = spheres.radius
+    nx, ny, nz = n
+    px, py, pz = p
+    mx, my, mz = m
+    wi = spheres.inv_mass[i]
+    wj = spheres.inv_mass[j]
     ix = jn * nx + px
     iy = jn * ny + py
     iz = jn * nz + pz
@@ -256,8 +276,8 @@ def pair_contacts(spheres, pi, pj, params, contacts, acc):
             if vt > 0.0 and mu > 0.0:
                 # Stick (the contact points' slip ends) or slide (Coulomb: mu jn)
                 jt = min(vt / ((1.0 + SPIN) * wsum), mu * jn) / vt
-            _apply(vel, omega, radius, inv_mass, i, j, nx, ny, nz, jn, -jt * tx, -jt * ty,
-                   -jt * tz, 0.0, 0.0, 0.0)
+            _apply(spheres, i, j, (nx, ny, nz), jn, (-jt * tx, -jt * ty, -jt * tz),
+                   (0.0, 0.0, 0.0))
             t = 0.0
             if e > 0.0:
                 # Separate by e times the overlap too: with the bounce this is the exact
@@ -389,37 +409,59 @@ def _clamp3(x, y, z, limit):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _solve_pair(p, spheres, contacts, mu, mu_r):
-    """One Gauss-Seidel update of contact p: normal, then friction, then rolling resistance,
-    each an accumulated impulse clamped to its limit (lambda >= 0, Coulomb's cone, mu_r r
-    lambda)."""
+def _pair_normal_row(p, spheres, contacts):
+    """One Gauss-Seidel update of contact p's normal impulse (accumulated, lambda >= 0)."""
     vel = spheres.vel
-    omega = spheres.omega
-    radius = spheres.radius
     inv_mass = spheres.inv_mass
     i = np.uint64(contacts.ci[p])  # unsigned: no negative-index wraparound test per access
     j = np.uint64(contacts.cj[p])
     normal = contacts.normal
     lam = contacts.lam
+    wi = inv_mass[i]
+    wj = inv_mass[j]
+    nx = normal[p, 0]
+    ny = normal[p, 1]
+    nz = normal[p, 2]
+    vn = ((vel[j, 0] - vel[i, 0]) * nx + (vel[j, 1] - vel[i, 1]) * ny
+          + (vel[j, 2] - vel[i, 2]) * nz)
+    old = lam[p]
+    new_lam = max(old + (contacts.target[p] - vn) / (wi + wj), 0.0)
+    lam[p] = new_lam
+    dl = new_lam - old
+    vel[i, 0] -= dl * wi * nx
+    vel[i, 1] -= dl * wi * ny
+    vel[i, 2] -= dl * wi * nz
+    vel[j, 0] += dl * wj * nx
+    vel[j, 1] += dl * wj * ny
+    vel[j, 2] += dl * wj * nz
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _pair_friction_rows(p, spheres, contacts, mu, mu_r):
+    """One Gauss-Seidel update of contact p's friction (the impulse that ends the slip at the
+    contact point, within Coulomb's cone mu lambda) and rolling resistance (the angular impulse
+    that ends the relative spin, within mu_r r_eff lambda), both accumulated."""
+    vel = spheres.vel
+    omega = spheres.omega
+    radius = spheres.radius
+    inv_mass = spheres.inv_mass
+    i = np.uint64(contacts.ci[p])
+    j = np.uint64(contacts.cj[p])
+    normal = contacts.normal
+    lam = contacts.lam[p]
     ft = contacts.ft
     fr = contacts.fr
     wi = inv_mass[i]
     wj = inv_mass[j]
-    inv_wsum = 1.0 / (wi + wj)  # one divide, ahead of the chain through vel
     nx = normal[p, 0]
     ny = normal[p, 1]
     nz = normal[p, 2]
-    tx, ty, tz, vn = _slip(vel, omega, radius, i, j, nx, ny, nz)
-    old = lam[p]
-    new_lam = max(old + (contacts.target[p] - vn) * inv_wsum, 0.0)
-    lam[p] = new_lam
-    # Friction: the impulse that ends the slip (the normal impulse leaves it as it is),
-    # within the cone of the new normal impulse.
-    k = inv_wsum * (1.0 / (1.0 + SPIN))
+    tx, ty, tz, _ = _slip(vel, omega, radius, i, j, nx, ny, nz)
+    k = 1.0 / ((1.0 + SPIN) * (wi + wj))
     ox = ft[p, 0]
     oy = ft[p, 1]
     oz = ft[p, 2]
-    fx, fy, fz = _clamp3(ox - tx * k, oy - ty * k, oz - tz * k, mu * new_lam)
+    fx, fy, fz = _clamp3(ox - tx * k, oy - ty * k, oz - tz * k, mu * lam)
     ft[p, 0] = fx
     ft[p, 1] = fy
     ft[p, 2] = fz
@@ -434,27 +476,24 @@ def _solve_pair(p, spheres, contacts, mu, mu_r):
         bx, by, bz = _clamp3(ax - (omega[j, 0] - omega[i, 0]) * kr,
                              ay - (omega[j, 1] - omega[i, 1]) * kr,
                              az - (omega[j, 2] - omega[i, 2]) * kr,
-                             mu_r * (ri * rj / (ri + rj)) * new_lam)
+                             mu_r * (ri * rj / (ri + rj)) * lam)
         fr[p, 0] = bx
         fr[p, 1] = by
         fr[p, 2] = bz
         mx = bx - ax
         my = by - ay
         mz = bz - az
-    _apply(vel, omega, radius, inv_mass, i, j, nx, ny, nz, new_lam - old, fx - ox, fy - oy,
-           fz - oz, mx, my, mz)
+    _apply(spheres, i, j, (nx, ny, nz), 0.0, (fx - ox, fy - oy, fz - oz), (mx, my, mz))
 
 
 @nb.njit(cache=True, error_model='numpy', fastmath=FMA)
-def solve_contacts(iterations, m, spheres, mu, mu_r, contacts, acc, stamp, wall_particles,
-                   tank, wall, shock):
+def solve_contacts(m, spheres, params, contacts, acc, wall_particles, tank, wall):
     """Warm start, then Gauss-Seidel sweeps over the wall and the m pair contacts.
 
-    spheres: Spheres (vel, omega updated); contacts: Contacts from pair_contacts (lam, ft,
-    fr updated); acc: Accumulated, written for the next substep (rows cp, with ``stamp``);
-    wall_particles: the particles with a wall contact; tank: tank.TankWalls; wall:
-    walls.WallScratch (target read, lam, ft, fr updated); mu: friction; mu_r: rolling
-    resistance; shock: one more sweep of the normal rows with shock propagation (gravity on).
+    spheres: Spheres (vel, omega updated); params: SolveParams; contacts: Contacts from
+    pair_contacts (lam, ft, fr updated); acc: Accumulated, written for the next substep (rows
+    cp, with params.stamp); wall_particles: the particles with a wall contact; tank:
+    tank.TankWalls; wall: walls.WallScratch (target read, lam, ft, fr updated).
 
     Serial in contact order (deterministic). Pair impulses are equal and opposite, so
     momentum is conserved to round-off; walls see the pile's pushes within the same sweep,
@@ -471,38 +510,42 @@ def solve_contacts(iterations, m, spheres, mu, mu_r, contacts, acc, stamp, wall_
     lam = contacts.lam
     ft = contacts.ft
     fr = contacts.fr
-    wall_normals = tank.normals
-    tank_pos = tank.position
-    tank_vel = tank.velocity
-    tank_omega = tank.omega
+    mu = params.friction
+    mu_r = params.rolling
     # Warm start: what each contact pushed with in the substep before.
     for q in range(wall_particles.shape[0]):
-        warm_wall_particle(wall_particles[q], vel, omega, radius, wall_normals, wall)
+        warm_wall_particle(wall_particles[q], vel, omega, radius, tank.normals, wall)
     for p in range(m):
         i = np.uint64(ci[p])
         j = np.uint64(cj[p])
-        _apply(vel, omega, radius, inv_mass, i, j, normal[p, 0], normal[p, 1], normal[p, 2],
-               lam[p], ft[p, 0], ft[p, 1], ft[p, 2], fr[p, 0], fr[p, 1], fr[p, 2])
-    for _ in range(iterations):
-        # Walls first, then pairs from the bottom up (candidates are sorted by height): one
-        # sweep carries the floor's support up a whole stack instead of one layer.
+        _apply(spheres, i, j, (normal[p, 0], normal[p, 1], normal[p, 2]), lam[p],
+               (ft[p, 0], ft[p, 1], ft[p, 2]), (fr[p, 0], fr[p, 1], fr[p, 2]))
+    for _ in range(params.iterations):
+        # Every normal row, then every friction row: friction then only sees the slip that is
+        # left once nothing moves into anything (a ball pushed by gravity against a neighbour
+        # on the floor is stopped by the neighbour, not spun up by the floor first). Walls
+        # first, then pairs from the bottom up (candidates are sorted by height): one sweep
+        # carries the floor's support up a whole stack instead of one layer.
         for q in range(wall_particles.shape[0]):
-            solve_wall_particle(wall_particles[q], pos, vel, omega, radius, wall_normals,
-                                tank_pos, tank_vel, tank_omega, mu, mu_r, wall)
+            solve_wall_normal(wall_particles[q], pos, vel, tank, wall)
         for p in range(m):
-            _solve_pair(p, spheres, contacts, mu, mu_r)
-    if shock:
+            _pair_normal_row(p, spheres, contacts)
+        for q in range(wall_particles.shape[0]):
+            solve_wall_friction(wall_particles[q], pos, vel, omega, radius, tank, mu, mu_r,
+                                wall)
+        for p in range(m):
+            _pair_friction_rows(p, spheres, contacts, mu, mu_r)
+    if params.shock:
         # One more sweep of the normal rows with shock propagation: it only acts on contacts
         # still pressing together, i.e. a stack resting on the floor, whose lower particles the
         # floor supports anyway; a landing stack is held up in one bottom-up pass instead of
         # being compressed layer by layer (the projection would need O(layers^2) sweeps).
         for p in range(m):
             _shock_pair(p, vel, inv_mass, ci, cj, normal, contacts.target, lam)
-    # The walls have the last word: a ball wedged between a wall and the pile leaves the sweeps
-    # with no velocity into the wall (the pairs' updates after the walls' can leave some).
+    # The walls' normal rows have the last word: a ball wedged between a wall and the pile
+    # leaves the sweeps with no velocity into the wall.
     for q in range(wall_particles.shape[0]):
-        solve_wall_particle(wall_particles[q], pos, vel, omega, radius, wall_normals,
-                            tank_pos, tank_vel, tank_omega, mu, mu_r, wall)
+        solve_wall_normal(wall_particles[q], pos, vel, tank, wall)
     for p in range(m):
         c = contacts.cp[p]
         acc.lam[c] = lam[p]
@@ -512,7 +555,7 @@ def solve_contacts(iterations, m, spheres, mu, mu_r, contacts, acc, stamp, wall_
         acc.fr[c, 0] = fr[p, 0]
         acc.fr[c, 1] = fr[p, 1]
         acc.fr[c, 2] = fr[p, 2]
-        acc.stamp[c] = stamp
+        acc.stamp[c] = params.stamp
 
 
 @nb.njit(cache=True, error_model='numpy', fastmath=FMA)

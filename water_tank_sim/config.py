@@ -80,8 +80,9 @@ SPECS: tuple[ParamSpec, ...] = (
           'most mu_r r N against the relative spin (r the contact radius, N the normal force; '
           '0 = ideal rolling)', lo=0.0, hi=1.0, live=True),
     _spec('sleep_speed', 0.005, 'balls fall asleep once every ball moves slower than this '
-          '(|v| + r |omega|) for sleep_time with the tank still: ticks then skip the solver '
-          'until the tank moves, a ball is spawned or a parameter changes [m/s] (0 = never)',
+          '(its displacement over a tick) for sleep_time with the tank still: ticks then skip '
+          'the solver until the tank moves, a ball is spawned or a parameter changes [m/s] '
+          '(0 = never)',
           lo=0.0, hi=10.0, live=True),
     _spec('sleep_time', 0.5, 'how long every ball must stay slower than sleep_speed before '
           'the balls sleep [s]', lo=0.0, hi=3600.0, live=True),

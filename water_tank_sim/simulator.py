@@ -293,6 +293,7 @@ class Simulator:
             self.time = self.tick / cfg.rate_hz
             return
         self._asleep = False
+        start = self.state.pos[:self.state.n].copy() if self._sleeps else None
         nsub = self.substeps_for_tick()
         self.last_substeps = nsub
         h = cfg.dt / nsub
@@ -305,28 +306,33 @@ class Simulator:
         self._work_end()
         self.tick += 1
         self.time = self.tick / cfg.rate_hz
-        if self._sleeps:
-            self._settle_check()
+        if start is not None:
+            self._settle_check(start)
 
     # ----------------------------------------------------------------- sleeping
     @property
     def asleep(self) -> bool:
-        """True while the balls sleep: every one was slower than ``sleep_speed`` for
+        """True while the balls sleep: every one moved slower than ``sleep_speed`` for
         ``sleep_time`` with the tank still, so ticks skip the substeps until something wakes
         them (see _wakes)."""
         return self._asleep
 
-    def _settle_check(self) -> None:
-        """After an awake tick: count how long every ball's fastest surface point (|v| +
-        r |omega|) has stayed below cfg.sleep_speed, and put the tank's contents to sleep
-        (velocities and spins exactly zero) once that lasts cfg.sleep_time with the tank at
-        rest and no spawn waiting. The tank's contents are one island: a ball still moving
-        anywhere keeps every ball awake."""
+    def _settle_check(self, start: np.ndarray) -> None:
+        """After an awake tick: count how long every ball has moved less than
+        cfg.sleep_speed * dt a tick (``start``: positions at the tick's start), and put the
+        tank's contents to sleep (velocities and spins exactly zero) once that lasts
+        cfg.sleep_time with the tank at rest and no spawn waiting. The tank's contents are one
+        island: a ball still moving anywhere keeps every ball awake.
+
+        Displacement, not velocity: a ball jammed between a wall and the pile can keep a
+        velocity of millimetres per second that the projection takes back every substep (it
+        does not move), and it must not keep the pile awake for ever.
+        """
         cfg, st = self.cfg, self.state
         if (cfg.sleep_speed <= 0.0 or st.n == 0 or self._pending is not None
                 or np.any(self.tank.omega) or np.any(self.tank.velocity)
-                or integrate.max_surface_speed(st.vel, st.omega, st.radius, st.n)
-                >= cfg.sleep_speed):
+                or len(start) != st.n
+                or integrate.max_displacement(st.pos, start, st.n) >= cfg.sleep_speed * cfg.dt):
             self._slow_time = 0.0
             return
         self._slow_time += cfg.dt
@@ -377,8 +383,7 @@ class Simulator:
         if w is st or w.capacity < n:
             w = self._w = _Work(st.capacity)
         w.n, w.min_radius = n, st.min_radius
-        permute.gather_rows(self._order, n, st.pos, st.vel, st.omega, st.radius, st.inv_mass,
-                            w.pos, w.vel, w.omega, w.radius, w.inv_mass)
+        permute.gather_rows(self._order, n, _spheres(st), _spheres(w))
 
     def _work_end(self) -> None:
         """Scatter the working copies' positions, velocities and spins back to the state's
@@ -386,8 +391,7 @@ class Simulator:
         if self._w is self.state:
             return
         w = self._w
-        permute.scatter_rows(self._order, self.state.n, w.pos, w.vel, w.omega, self.state.pos,
-                             self.state.vel, self.state.omega)
+        permute.scatter_rows(self._order, self.state.n, _spheres(w), _spheres(self.state))
 
     def _reorder(self, cell: float) -> np.ndarray:
         """Re-gather the working copies (and the per-particle wall scratch) in cell order.
@@ -482,7 +486,7 @@ class Simulator:
                 self.neighbour_builds += 1
         with self.timer('contact_solve'):
             cand.ensure_scratch()
-            spheres = balls.Spheres(st.pos, st.vel, st.omega, st.radius, st.inv_mass)
+            spheres = _spheres(st)
             self._stamp += 1
             params = balls.ContactParams(cfg.restitution, cfg.friction, cfg.rolling_friction,
                                          self._v_rest(h), skin, h,
@@ -494,9 +498,10 @@ class Simulator:
             tank = tk.walls()
             vel0 = cs.vel0[:n]
             vel0[:] = st.vel[:n]
-            balls.solve_contacts(cfg.iterations, m, spheres, cfg.friction, cfg.rolling_friction,
-                                 contacts, cand.acc, self._stamp, touching, tank, cs.walls(),
-                                 self._gz() != 0.0)
+            solve = balls.SolveParams(cfg.iterations, cfg.friction, cfg.rolling_friction,
+                                      self._stamp, self._gz() != 0.0)
+            balls.solve_contacts(m, spheres, solve, contacts, cand.acc, touching, tank,
+                                 cs.walls())
             drifted = integrate.constraint_drift(st.pos, st.vel, vel0, n, h)
         with self.timer('projection'):
             # Sweep until the worst overlap is below 1 % of the smallest radius: deep stacks need
@@ -799,6 +804,11 @@ class Simulator:
             'substeps': self.last_substeps,
             **(self.fluid.metrics() if self.fluid is not None else {}),
         }
+
+
+def _spheres(st: ParticleState | _Work) -> balls.Spheres:
+    """The particle arrays of the state or its working copies as the ball kernels take them."""
+    return balls.Spheres(st.pos, st.vel, st.omega, st.radius, st.inv_mass)
 
 
 def block_count(cfg: Config) -> int:

@@ -153,6 +153,10 @@ def wall_contacts(pos, vel, omega, radius, n, tank, params, scratch, reach):
             s = nx * pos[i, 0] + ny * pos[i, 1] + nz * pos[i, 2] - offsets[k] - r
             if s >= skin:
                 target[i, k] = NO_CONTACT
+                lam[i, k] = 0.0
+                for c3 in range(3):
+                    ft[i, k, c3] = 0.0
+                    fr[i, k, c3] = 0.0
                 continue
             wx, wy, wz = wall_velocity(pos[i, 0], pos[i, 1], pos[i, 2], tank_pos, tank_vel,
                                        tank_omega)
@@ -177,7 +181,7 @@ def wall_contacts(pos, vel, omega, radius, n, tank, params, scratch, reach):
                 pos[i, 2] += shift * nz
                 # Coulomb friction on the contact point's slip (spin included): it ends
                 # (the ball leaves rolling) or is cut by mu times the normal change.
-                tx, ty, tz = _wall_slip(rvx, rvy, rvz, vn, omega, i, r, nx, ny, nz,
+                tx, ty, tz = _wall_slip((rvx, rvy, rvz), vn, omega, i, r, (nx, ny, nz),
                                         tank_omega)
                 vt = np.sqrt(tx * tx + ty * ty + tz * tz)
                 f = 0.0
@@ -186,7 +190,7 @@ def wall_contacts(pos, vel, omega, radius, n, tank, params, scratch, reach):
                 vel[i, 0] = wx + rvx - vn * nx + vn_new * nx
                 vel[i, 1] = wy + rvy - vn * ny + vn_new * ny
                 vel[i, 2] = wz + rvz - vn * nz + vn_new * nz
-                _wall_push(vel, omega, i, r, nx, ny, nz, -f * tx, -f * ty, -f * tz)
+                _wall_push(vel, omega, i, r, (nx, ny, nz), (-f * tx, -f * ty, -f * tz))
                 target[i, k] = 0.0  # bounced; the sweeps only keep it out of the wall
                 warm = False
             elif s < 0.0:
@@ -206,10 +210,12 @@ def wall_contacts(pos, vel, omega, radius, n, tank, params, scratch, reach):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _wall_slip(rvx, rvy, rvz, vn, omega, i, r, nx, ny, nz, tank_omega):
+def _wall_slip(rv, vn, omega, i, r, n, tank_omega):
     """Tangential slip of ball i against the wall at its contact point x - r n [m/s]: the
-    relative velocity of the centres (rv, its normal part vn) less r (w - W) x n, W the
-    tank's angular velocity."""
+    relative velocity of the centres (rv, a 3-tuple; its normal part vn) less r (w - W) x n,
+    W the tank's angular velocity."""
+    rvx, rvy, rvz = rv
+    nx, ny, nz = n
     ox = omega[i, 0] - tank_omega[0]
     oy = omega[i, 1] - tank_omega[1]
     oz = omega[i, 2] - tank_omega[2]
@@ -218,9 +224,11 @@ def _wall_slip(rvx, rvy, rvz, vn, omega, i, r, nx, ny, nz, tank_omega):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _wall_push(vel, omega, i, r, nx, ny, nz, dx, dy, dz):
+def _wall_push(vel, omega, i, r, n, d):
     """A tangential velocity change d of ball i's centre by a force at its contact point
-    x - r n: it turns the ball by -(SPIN / r) n x d."""
+    x - r n: it turns the ball by -(SPIN / r) n x d (n, d 3-tuples)."""
+    nx, ny, nz = n
+    dx, dy, dz = d
     vel[i, 0] += dx
     vel[i, 1] += dy
     vel[i, 2] += dz
@@ -260,30 +268,58 @@ def warm_wall_particle(i, vel, omega, radius, normals, scratch):
         vel[i, 0] += lk * nx
         vel[i, 1] += lk * ny
         vel[i, 2] += lk * nz
-        _wall_push(vel, omega, i, r, nx, ny, nz, fx, fy, fz)
+        _wall_push(vel, omega, i, r, (nx, ny, nz), (fx, fy, fz))
         omega[i, 0] += fr[i, k, 0]
         omega[i, 1] += fr[i, k, 1]
         omega[i, 2] += fr[i, k, 2]
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def solve_wall_particle(i, pos, vel, omega, radius, normals, tank_pos, tank_vel, tank_omega,
-                        mu, mu_r, scratch):
-    """One Gauss-Seidel update of particle i's wall constraints ``v_rel . n >= target``.
+def solve_wall_normal(i, pos, vel, tank, scratch):
+    """One Gauss-Seidel update of particle i's wall constraints ``v_rel . n >= target``: the
+    accumulated normal change ``lam`` stays >= 0 (a wall only pushes). tank: TankWalls."""
+    normals = tank.normals
+    tank_pos = tank.position
+    tank_vel = tank.velocity
+    tank_omega = tank.omega
+    target = scratch.target
+    lam = scratch.lam
+    for k in range(normals.shape[0]):
+        t = target[i, k]
+        if t == NO_CONTACT:
+            continue
+        nx = normals[k, 0]
+        ny = normals[k, 1]
+        nz = normals[k, 2]
+        wx, wy, wz = wall_velocity(pos[i, 0], pos[i, 1], pos[i, 2], tank_pos, tank_vel,
+                                   tank_omega)
+        vn = (vel[i, 0] - wx) * nx + (vel[i, 1] - wy) * ny + (vel[i, 2] - wz) * nz
+        old = lam[i, k]
+        new_lam = max(old + (t - vn), 0.0)
+        lam[i, k] = new_lam
+        dl = new_lam - old
+        vel[i, 0] += dl * nx
+        vel[i, 1] += dl * ny
+        vel[i, 2] += dl * nz
 
-    The accumulated normal change ``lam`` stays >= 0 (a wall only pushes); the friction
-    change, on the slip at the contact point, stays within mu lam (Coulomb's cone); rolling
-    resistance, on the spin relative to the tank, within 5/2 mu_r lam / r (a torque
-    mu_r r N on a solid sphere).
-    """
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def solve_wall_friction(i, pos, vel, omega, radius, tank, mu, mu_r, scratch):
+    """One Gauss-Seidel update of particle i's wall friction and rolling resistance: the
+    friction change, on the slip at the contact point, stays within mu lam (Coulomb's cone);
+    rolling resistance, on the spin relative to the tank, within 5/2 mu_r lam / r (a torque
+    mu_r r N on a solid sphere). tank: TankWalls."""
+    normals = tank.normals
+    tank_pos = tank.position
+    tank_vel = tank.velocity
+    tank_omega = tank.omega
     target = scratch.target
     lam = scratch.lam
     ft = scratch.ft
     fr = scratch.fr
     r = radius[i]
     for k in range(normals.shape[0]):
-        t = target[i, k]
-        if t == NO_CONTACT:
+        if target[i, k] == NO_CONTACT:
             continue
         nx = normals[k, 0]
         ny = normals[k, 1]
@@ -294,25 +330,17 @@ def solve_wall_particle(i, pos, vel, omega, radius, normals, tank_pos, tank_vel,
         rvy = vel[i, 1] - wy
         rvz = vel[i, 2] - wz
         vn = rvx * nx + rvy * ny + rvz * nz
-        old = lam[i, k]
-        new_lam = max(old + (t - vn), 0.0)
-        lam[i, k] = new_lam
-        dl = new_lam - old
-        vel[i, 0] += dl * nx
-        vel[i, 1] += dl * ny
-        vel[i, 2] += dl * nz
-        # Friction: the change that ends the slip (the normal push leaves it as it is),
-        # within the cone of the new normal change.
-        tx, ty, tz = _wall_slip(rvx, rvy, rvz, vn, omega, i, r, nx, ny, nz, tank_omega)
+        lk = lam[i, k]
+        tx, ty, tz = _wall_slip((rvx, rvy, rvz), vn, omega, i, r, (nx, ny, nz), tank_omega)
         ox = ft[i, k, 0]
         oy = ft[i, k, 1]
         oz = ft[i, k, 2]
         k1 = 1.0 / (1.0 + SPIN)
-        fx, fy, fz = _clamp3(ox - tx * k1, oy - ty * k1, oz - tz * k1, mu * new_lam)
+        fx, fy, fz = _clamp3(ox - tx * k1, oy - ty * k1, oz - tz * k1, mu * lk)
         ft[i, k, 0] = fx
         ft[i, k, 1] = fy
         ft[i, k, 2] = fz
-        _wall_push(vel, omega, i, r, nx, ny, nz, fx - ox, fy - oy, fz - oz)
+        _wall_push(vel, omega, i, r, (nx, ny, nz), (fx - ox, fy - oy, fz - oz))
         if mu_r > 0.0:
             ax = fr[i, k, 0]
             ay = fr[i, k, 1]
@@ -320,7 +348,7 @@ def solve_wall_particle(i, pos, vel, omega, radius, normals, tank_pos, tank_vel,
             bx, by, bz = _clamp3(ax - (omega[i, 0] - tank_omega[0]),
                                  ay - (omega[i, 1] - tank_omega[1]),
                                  az - (omega[i, 2] - tank_omega[2]),
-                                 SPIN * mu_r * new_lam / r)
+                                 SPIN * mu_r * lk / r)
             fr[i, k, 0] = bx
             fr[i, k, 1] = by
             fr[i, k, 2] = bz
@@ -346,15 +374,12 @@ def solve_walls(pos, vel, omega, radius, n, tank, mu, mu_r, scratch):
     friction; mu_r: rolling resistance; scratch: WallScratch from wall_contacts (target, lam,
     ft, fr updated; near read)."""
     normals = tank.normals
-    tank_pos = tank.position
-    tank_vel = tank.velocity
-    tank_omega = tank.omega
     near = scratch.near
     for i in nb.prange(n):
         if near[i]:
             warm_wall_particle(i, vel, omega, radius, normals, scratch)
-            solve_wall_particle(i, pos, vel, omega, radius, normals, tank_pos, tank_vel,
-                                tank_omega, mu, mu_r, scratch)
+            solve_wall_normal(i, pos, vel, tank, scratch)
+            solve_wall_friction(i, pos, vel, omega, radius, tank, mu, mu_r, scratch)
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
