@@ -54,6 +54,7 @@ import numpy as np
 from water_tank_sim import octree, scenes
 from water_tank_sim.config import make_config
 from water_tank_sim.fluids.names import MODEL_SUFFIX, scene_name
+from water_tank_sim.quaternion import quat_from_axis_angle
 from water_tank_sim.simulator import Simulator
 from benchmarks import ball_peers, peers
 
@@ -162,6 +163,64 @@ def _ball_sim(n: int, state: str = 'landing') -> Simulator:
     else:
         sim.run(math.sqrt(2 * drop / sim.cfg.gravity) + 0.02)
     return sim
+
+
+# The rest-and-tilt cost targets: (balls, radius [m], real-time factor tilted and resting).
+BALL_REST_SIZES = ((1000, 0.025, 20.0), (8000, 0.0125, 2.0), (20_000, 0.009, 1.0),
+                   (100_000, 0.005, 0.3))
+BALL_PHASE_COLS = ['n', 'radius', 'phase', 'sim_s', 'wall_s', 'rtf_60hz', 'speed_p90',
+                   'speed_max', 'asleep', 'target']
+
+
+def _timed(sim: Simulator, until: float, stop_when_asleep: bool = False) -> tuple[float, float]:
+    """Step to sim time ``until`` (or until the balls sleep): (sim s, wall s)."""
+    t0, s0 = time.perf_counter(), sim.time
+    while sim.time < until - 1e-9 and not (stop_when_asleep and sim.asleep):
+        sim.step()
+    return sim.time - s0, time.perf_counter() - t0
+
+
+def bench_ball_phases(sizes: tuple[tuple[int, float, float], ...], settle: float = 8.0,
+                      hold: float = 2.0) -> list[dict]:
+    """cube_drop at ~n balls (a k^3 block of radius r in the 1 m tank), timed by phase at the
+    node's threads: falling (the first 0.25 s), settling (until the balls sleep, at most
+    ``settle`` s), level resting (``hold`` s), tilting (the 30 deg slew about x), settling
+    tilted, tilted resting. The target is the issue's real-time factor tilted and resting;
+    beside it the ratio of tilted to level resting cost (target <= 1.3)."""
+    rows = []
+    for n, r, target in sizes:
+        k = round(n ** (1 / 3))
+        sim = Simulator(make_config({'scene': 'cube_drop', 'radius': r, 'block': (k, k, k),
+                                     'max_particles': k ** 3}))
+        sim.step()  # the kernels load from Numba's cache
+        rest_s = {}
+
+        def row(phase: str, span: tuple[float, float]) -> dict:
+            speed = np.linalg.norm(sim.state.vel[:sim.state.n], axis=1)
+            out = {'n': sim.state.n, 'radius': r, 'phase': phase, 'sim_s': span[0],
+                   'wall_s': span[1], 'rtf_60hz': span[0] / max(span[1], 1e-12),
+                   'speed_p90': float(np.percentile(speed, 90)),
+                   'speed_max': float(speed.max()), 'asleep': sim.asleep}
+            if phase.endswith('resting'):
+                rest_s[phase] = span[1] / max(span[0], 1e-12)
+            return out
+
+        rows.append(row('falling', _timed(sim, 0.25)))
+        rows.append(row('settling', _timed(sim, sim.time + settle, stop_when_asleep=True)))
+        rows.append(row('level resting', _timed(sim, sim.time + hold)))
+        slew = math.radians(30.0) / sim.cfg.max_angular_speed
+        sim.driver.set_target_orientation(quat_from_axis_angle(np.array([1.0, 0.0, 0.0]),
+                                                               math.radians(30.0)))
+        rows.append(row('tilting', _timed(sim, sim.time + slew + 1 / 60)))
+        rows.append(row('settling tilted', _timed(sim, sim.time + settle,
+                                                  stop_when_asleep=True)))
+        last = row('tilted resting', _timed(sim, sim.time + hold))
+        ratio = rest_s['tilted resting'] / max(rest_s['level resting'], 1e-12)
+        last['target'] = (f'>= {target:g}x: {"met" if last["rtf_60hz"] >= target else "not met"}'
+                          f'; tilted/level {ratio:.2f} (<= 1.3: '
+                          f'{"met" if ratio <= 1.3 else "not met"})')
+        rows.append(last)
+    return rows
 
 
 def model_scene(base: str, model: str) -> str:
@@ -604,7 +663,7 @@ WATER_COLS = ['scene', 'state', 'model', 'n', 'radius', 'substeps', 'tick_median
 BALL_PEER_COLS = (['who', 'version', 'n', 'dt_s', 'setup_s'] + list(ball_peers.PHASES)
                   + ['total', 'reached_s', 'speed_p90', 'speed_max', 'com_drift_m', 'escaped',
                      'note'])
-SECTIONS = ('search', 'steps', 'node', 'peers', 'balls_peers', 'water', 'startup')
+SECTIONS = ('search', 'steps', 'node', 'peers', 'balls', 'balls_peers', 'water', 'startup')
 
 
 def _peer_section(peer: list[dict], skipped: str | None) -> str:
@@ -701,6 +760,15 @@ def main(argv: list[str] | None = None) -> int:
         print(_peer_section(peer, skipped))
         md.append('### Dam break vs SPlisHSPlasH (sim s per wall s)\n\n'
                   + _peer_section(peer, skipped))
+    phases: list[dict] = []
+    if 'balls' in only:
+        phases = bench_ball_phases(BALL_REST_SIZES[:1], settle=3.0, hold=0.5) if args.quick \
+            else bench_ball_phases(BALL_REST_SIZES)
+        head = ('Balls by phase at 60 Hz (cube_drop, threads as the node picks them; '
+                'target: the real-time factor tilted and resting)')
+        print(f'\n## {head}\n')
+        print(_table(phases, BALL_PHASE_COLS))
+        md.append(f'### {head}\n\n' + _table(phases, BALL_PHASE_COLS))
     ballp: list[dict] = []
     if 'balls_peers' in only:
         k = args.ball_block or (5 if args.quick else 10)
@@ -736,7 +804,8 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         for name, rows in (('search', search), ('steps', steps), ('node', node),
-                           ('peers', peer), ('balls_peers', ballp), ('water', water)):
+                           ('peers', peer), ('balls', phases), ('balls_peers', ballp),
+                           ('water', water)):
             if rows:
                 _write_csv(out / f'{name}.csv', rows)
         (out / 'perf.md').write_text('\n\n'.join(md) + '\n')

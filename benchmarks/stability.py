@@ -29,6 +29,7 @@ import numpy as np
 
 from water_tank_sim.config import make_config
 from water_tank_sim.fluids import sloshing
+from water_tank_sim.quaternion import quat_from_axis_angle
 from water_tank_sim.simulator import Simulator
 
 # The sloshing cases' tank is level and still from here [s]: the scene's tilt time, the hold
@@ -38,6 +39,9 @@ SLOSH_STILL = (make_config({'scene': 'slosh'}).tilt_time + sloshing.SLOSH_HOLD
 ENERGY_MARGIN = 0.01  # relative, of the initial mechanical energy above the tank floor
 RECOVERED_OVERLAP = 0.05  # final overlap must be below this fraction of a diameter
 HELD_DENSITY = {'flip': 'solver_density_error_max'}  # per fluid_model; else the SPH sum's
+REST_P90 = 1e-3  # [m/s] a resting pile's 90th-percentile ball speed, at most
+REST_MAX = 1e-2  # [m/s] and its fastest ball
+REST_COM = 1e-3  # [m] how far its centre of mass may move while it rests
 
 
 @dataclass
@@ -55,6 +59,9 @@ class Case:
     overlap_every: int = 1  # ticks between overlap checks (they build a neighbour list)
     settle: float = 0.0  # seconds run after the drive stops, before the final overlap check
     still_from: float = 0.0  # [s] a moving tank is still from then on (0: moving_tank decides)
+    # [s] from then on the balls must rest (0: not checked): every tick's 90th-percentile
+    # speed <= REST_P90 and largest <= REST_MAX, the centre of mass moving < REST_COM to the end
+    rest_from: float = 0.0
 
 
 @dataclass
@@ -73,11 +80,17 @@ class Result:
     final_overlap: float = 0.0
     worst_density_error: float | None = None
     energy_ratio: float = 0.0  # worst (E or KE) / its bound
+    rest: tuple[float, float, float] | None = None  # worst p90, max [m/s], COM move [m]
     notes: list[str] = field(default_factory=list)
 
     @property
+    def rests(self) -> bool:
+        return self.rest is None or (self.rest[0] <= REST_P90 and self.rest[1] <= REST_MAX
+                                     and self.rest[2] < REST_COM)
+
+    @property
     def passed(self) -> bool:
-        return (self.finite and self.contained and self.bounded
+        return (self.finite and self.contained and self.bounded and self.rests
                 and self.final_overlap < RECOVERED_OVERLAP)
 
 
@@ -110,6 +123,42 @@ def _spawn_every_tick(sim: Simulator) -> None:
     if sim.state.free > 0:
         centre = np.random.default_rng([sim.cfg.seed, sim.tick]).uniform(-0.3, 0.3, 3)
         sim.spawn_block(centre)  # what exceeds capacity or the packing is dropped
+
+
+def _tilt_at(t: float, axis: tuple[float, float, float], deg: float):
+    """A drive that commands the tank to ``deg`` about ``axis`` at sim time t [s]."""
+    q = quat_from_axis_angle(np.array(axis), math.radians(deg))
+
+    def drive(sim: Simulator) -> None:
+        if abs(sim.time - t) < 0.5 / sim.cfg.rate_hz:
+            sim.driver.set_target_orientation(q)
+    return drive
+
+
+def _rest_cases() -> tuple[Case, ...]:
+    """A dropped pile at rest for 60 s, level, tilted 30 deg about x, and on a 90 deg wall, at
+    1,000 balls (r 25 mm) and 8,000 (r 12.5 mm): resting from 5 s after the last command."""
+    cases = []
+    for label, extra in (('', {}), ('_8k', {'radius': 0.0125, 'block': (20, 20, 20)})):
+        n = '8,000' if extra else '1,000'
+        values = {'scene': 'cube_drop', **extra}
+        cases.append(Case(f'rest_level_60s{label}', f'{n} balls dropped, then at rest for 60 s',
+                          values, 65.0, 8.0, rest_from=5.0))
+        for name, axis, deg in (('rest_tilted_60s', (1.0, 0.0, 0.0), 30.0),
+                                ('rest_wall_60s', (1.0, 0.0, 0.0), 90.0)):
+            slew = math.radians(deg) / make_config(values).max_angular_speed
+            cases.append(Case(f'{name}{label}', f'{n} balls at rest, tilted {deg:g} deg about x '
+                              f'at 5 s, at rest for 60 s from 5 s after the command', values,
+                              70.0 + slew, 11.0 + slew, drive=_tilt_at(5.0, axis, deg),
+                              moving_tank=False, still_from=5.0 + slew + 0.1,
+                              rest_from=10.0))
+    slew = math.radians(30.0) / make_config({'scene': 'cube_drop'}).max_angular_speed
+    cases.append(Case('rest_tilted_awake', '1,000 balls, sleep off: the contacts alone bring '
+                      'the drop and a 30 deg tilt at 5 s to rest', {'scene': 'cube_drop',
+                                                                   'sleep_speed': 0.0},
+                      20.0, 11.0 + slew, drive=_tilt_at(5.0, (1.0, 0.0, 0.0), 30.0),
+                      still_from=5.0 + slew + 0.1, rest_from=10.0))
+    return tuple(cases)
 
 
 CASES: tuple[Case, ...] = (
@@ -161,10 +210,11 @@ CASES: tuple[Case, ...] = (
     Case('spawn_every_tick', 'a 1,000-ball block dropped every tick until the tank is full',
          {'scene': 'cube_drop', 'max_particles': 20000}, 3.0, 1.5, drive=_spawn_every_tick,
          overlap_every=5, settle=1.0),
-)
+) + _rest_cases()
 
+# quick: slosh_60s runs 10 s, rest_tilted_60s 11 s
 QUICK = ('elastic_60s', 'gravity_100g', 'zero_g_overlap', 'spin_shake', 'giant_particles',
-         'clavet_stiff_10', 'pbf_largest_dt', 'slosh_60s')  # quick: slosh_60s runs 10 s
+         'clavet_stiff_10', 'pbf_largest_dt', 'slosh_60s', 'rest_tilted_60s')
 
 
 def _overlap(sim: Simulator) -> float:
@@ -191,6 +241,8 @@ def run_case(case: Case, quick: bool = False) -> Result:
     u = 0.0  # largest wall speed so far [m/s]
     still = int(round(case.still_from * sim.cfg.rate_hz))  # first tick of a still tank
     t0 = time.perf_counter()
+    rest_tick = int(round(case.rest_from * sim.cfg.rate_hz)) if case.rest_from else -1
+    rest_com = None
     for k in range(ticks):
         if case.drive is not None and k < driven:
             before = _mech_energy(sim, floor_z)
@@ -225,6 +277,14 @@ def run_case(case: Case, quick: bool = False) -> Result:
             if e0 == 0.0:
                 ratio = m['kinetic_energy'] / margin
         res.energy_ratio = max(res.energy_ratio, ratio)
+        if 0 <= rest_tick <= k:
+            speed = np.linalg.norm(st.vel[:st.n], axis=1)
+            com = np.array(m['com_world'])
+            rest_com = com if rest_com is None else rest_com
+            worst = res.rest or (0.0, 0.0, 0.0)
+            res.rest = (max(worst[0], float(np.percentile(speed, 90))),
+                        max(worst[1], float(speed.max())),
+                        max(worst[2], float(np.linalg.norm(com - rest_com))))
         held = HELD_DENSITY.get(m.get('fluid_model'), 'density_error_max')
         if fluid and m.get(held) is not None:
             res.worst_density_error = max(res.worst_density_error or 0.0, float(m[held]))
@@ -253,17 +313,20 @@ def run(quick: bool = False, names: tuple[str, ...] | None = None,
 
 
 HEADER = ('| case | particles | ticks | finite | contained | bounded (E/bound) | worst overlap | '
-          'final overlap | worst density error | wall s | result |\n'
-          '|---|---|---|---|---|---|---|---|---|---|---|')
+          'final overlap | worst density error | at rest (p90, max m/s; COM m) | wall s | '
+          'result |\n'
+          '|---|---|---|---|---|---|---|---|---|---|---|---|')
 
 
 def format_row(r: Result) -> str:
     """One Markdown table row."""
     dens = '-' if r.worst_density_error is None else f'{r.worst_density_error:.3f}'
     yes = {True: 'yes', False: '**no**'}
+    rest = '-' if r.rest is None else (f'{yes[r.rests]} ({r.rest[0]:.1e}, {r.rest[1]:.1e}; '
+                                       f'{r.rest[2]:.1e})')
     return (f'| {r.name} | {r.particles} | {r.ticks} | {yes[r.finite]} | {yes[r.contained]} | '
             f'{yes[r.bounded]} ({r.energy_ratio:.3f}) | {100 * r.worst_overlap:.2f} % | '
-            f'{100 * r.final_overlap:.2f} % | {dens} | {r.wall_s:.1f} | '
+            f'{100 * r.final_overlap:.2f} % | {dens} | {rest} | {r.wall_s:.1f} | '
             f'{"pass" if r.passed else "**FAIL**"} |')
 
 

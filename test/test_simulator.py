@@ -281,7 +281,7 @@ def test_speculative_contacts_only_where_the_gap_can_close():
         out = balls.Contacts(ci=np.empty(1, np.int64), cj=np.empty(1, np.int64),
                              normal=np.empty((1, 3)), target=np.empty(1), lam=np.empty(1),
                              ft=np.empty((1, 3)), fr=np.empty((1, 3)),
-                             cp=np.empty(1, np.int64))
+                             cp=np.empty(1, np.int64), mass=np.empty((1, 8)))
         acc = balls.Accumulated(np.zeros(1), np.zeros((1, 3)), np.zeros((1, 3)),
                                 np.full(1, -2, np.int64))
         params = balls.ContactParams(restitution=0.5, friction=0.3, rolling=0.0, v_rest=v_rest,

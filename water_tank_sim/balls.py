@@ -66,7 +66,11 @@ class Contacts(NamedTuple):
     particle indices; normal (P, 3): unit normal i -> j; target (P,) [m/s]: minimum relative
     normal velocity (v_j - v_i) . n; lam (P,) [N s]: accumulated normal impulse on j; ft (P, 3)
     [N s, world]: accumulated friction impulse on j; fr (P, 3) [N m s, world]: accumulated
-    rolling-resistance angular impulse on j; cp (P,) int64: the contact's candidate row."""
+    rolling-resistance angular impulse on j; cp (P,) int64: the contact's candidate row;
+    mass (P, 8): the pair's response constants, written once a substep so that the sweeps
+    divide nothing: 1 / (w_i + w_j), the friction row's 1 / ((1 + SPIN)(w_i + w_j)), the
+    rolling row's 1 / (1/I_i + 1/I_j), its limit mu_r r_eff per unit normal impulse, and the
+    spin gains (_gains) g_i, g_j, q_i, q_j."""
 
     ci: np.ndarray
     cj: np.ndarray
@@ -76,6 +80,7 @@ class Contacts(NamedTuple):
     ft: np.ndarray
     fr: np.ndarray
     cp: np.ndarray
+    mass: np.ndarray
 
 
 class Accumulated(NamedTuple):
@@ -156,13 +161,21 @@ def _slip(vel, omega, radius, i, j, nx, ny, nz):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _apply(spheres, i, j, n, jn, p, m):
+def _gains(spheres, i, j):
+    """(g_i, g_j, q_i, q_j): a solid sphere's spin change per unit moment of a surface
+    impulse, 1 / (I r) = SPIN w / r, and per unit angular impulse, 1 / I = SPIN w / r^2."""
+    gi = SPIN * spheres.inv_mass[i] / spheres.radius[i]
+    gj = SPIN * spheres.inv_mass[j] / spheres.radius[j]
+    return gi, gj, gi / spheres.radius[i], gj / spheres.radius[j]
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _apply(spheres, i, j, n, jn, p, m, g):
     """Apply the impulse jn n + p on j and its opposite on i (n the unit normal i -> j, p in
     the tangent plane, at the contact point: it turns both), and the angular impulse m on j,
-    -m on i (n, p, m 3-tuples, world frame)."""
+    -m on i (n, p, m 3-tuples, world frame); g: the pair's _gains."""
     vel = spheres.vel
     omega = spheres.omega
-    radius = spheres.radius
     nx, ny, nz = n
     px, py, pz = p
     mx, my, mz = m
@@ -181,10 +194,7 @@ def _apply(spheres, i, j, n, jn, p, m):
     cx = ny * pz - nz * py
     cy = nz * px - nx * pz
     cz = nx * py - ny * px
-    gi = SPIN * wi / radius[i]  # 1 / (I r) of a solid sphere
-    gj = SPIN * wj / radius[j]
-    qi = gi / radius[i]  # 1 / I
-    qj = gj / radius[j]
+    gi, gj, qi, qj = g
     omega[i, 0] -= gi * cx + qi * mx
     omega[i, 1] -= gi * cy + qi * my
     omega[i, 2] -= gi * cz + qi * mz
@@ -223,6 +233,7 @@ def pair_contacts(spheres, pi, pj, params, contacts, acc):
     inv_mass = spheres.inv_mass
     e = params.restitution
     mu = params.friction
+    mu_r = params.rolling
     v_rest = params.v_rest
     skin = params.skin
     h = params.h
@@ -277,7 +288,7 @@ def pair_contacts(spheres, pi, pj, params, contacts, acc):
                 # Stick (the contact points' slip ends) or slide (Coulomb: mu jn)
                 jt = min(vt / ((1.0 + SPIN) * wsum), mu * jn) / vt
             _apply(spheres, i, j, (nx, ny, nz), jn, (-jt * tx, -jt * ty, -jt * tz),
-                   (0.0, 0.0, 0.0))
+                   (0.0, 0.0, 0.0), _gains(spheres, i, j))
             t = 0.0
             if e > 0.0:
                 # Separate by e times the overlap too: with the bounce this is the exact
@@ -308,6 +319,20 @@ def pair_contacts(spheres, pi, pj, params, contacts, acc):
         normal[m, 2] = nz
         target[m] = t
         cp[m] = p
+        wi = inv_mass[i]
+        wj = inv_mass[j]
+        ri = radius[i]
+        rj = radius[j]
+        k = contacts.mass
+        k[m, 0] = 1.0 / (wi + wj)
+        k[m, 1] = k[m, 0] * (1.0 / (1.0 + SPIN))
+        gi, gj, qi, qj = _gains(spheres, i, j)
+        k[m, 2] = 1.0 / (qi + qj)
+        k[m, 3] = mu_r * ri * rj / (ri + rj)
+        k[m, 4] = gi
+        k[m, 5] = gj
+        k[m, 6] = qi
+        k[m, 7] = qj
         if warm:
             lam[m] = acc.lam[p]
             # the friction impulse in today's tangent plane (the normal has turned a little)
@@ -329,38 +354,55 @@ def pair_contacts(spheres, pi, pj, params, contacts, acc):
     return m, shifted
 
 
-def carry_accumulated(old_pi: np.ndarray, old_pj: np.ndarray, old: Accumulated, stamp: int,
-                      new_pi: np.ndarray, new_pj: np.ndarray, new: Accumulated,
-                      n: int) -> int:
+@nb.njit(cache=True, error_model='numpy')
+def carry_accumulated(old_pi, old_pj, old, stamp, new_pi, new_pj, new, n):
     """Copy the impulses of last substep's contacts (``old`` rows stamped ``stamp``) to the
-    same pairs of a new candidate list, so that a neighbour rebuild does not cold-start a
-    resting pile (every contact losing its load at once jolts the whole pile by g h).
+    same pairs of a new candidate list (new_pi < new_pj), so that a neighbour rebuild does not
+    cold-start a resting pile (every contact losing its load at once jolts the whole pile by
+    g h). old, new: Accumulated; n: particles.
 
     old_pi, old_pj may be renumbered rows (a re-order), so a pair may come as i > j: its
     normal then points the other way and the impulses on "j" change sign (lam does not).
+    The old contacts are bucketed by their lower particle (a counting sort), and each new
+    pair looks among its lower particle's few: O(pairs).
 
     Returns:
         How many contacts were carried over.
     """
-    live = np.flatnonzero(old.stamp == stamp)
-    if not len(live) or not len(new_pi):
-        return 0
-    a = old_pi[live]
-    b = old_pj[live]
-    flip = a > b
-    key = np.minimum(a, b) * n + np.maximum(a, b)
-    order = np.argsort(key, kind='stable')
-    key = key[order]
-    want = new_pi * n + new_pj
-    at = np.minimum(np.searchsorted(key, want), len(key) - 1)
-    hit = np.flatnonzero(key[at] == want)
-    src = live[order[at[hit]]]
-    sign = np.where(flip[order[at[hit]]], -1.0, 1.0)[:, None]
-    new.lam[hit] = old.lam[src]
-    new.ft[hit] = old.ft[src] * sign
-    new.fr[hit] = old.fr[src] * sign
-    new.stamp[hit] = stamp
-    return len(hit)
+    old_stamp, old_lam, old_ft, old_fr = old.stamp, old.lam, old.ft, old.fr
+    new_stamp, new_lam, new_ft, new_fr = new.stamp, new.lam, new.ft, new.fr
+    start = np.zeros(n + 1, np.int64)
+    for q in range(old_pi.shape[0]):
+        if old_stamp[q] == stamp:
+            start[min(old_pi[q], old_pj[q]) + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    fill = start[:-1].copy()
+    rows = np.empty(start[n], np.int64)
+    other = np.empty(start[n], np.int64)  # each bucket's higher particles, side by side
+    for q in range(old_pi.shape[0]):
+        if old_stamp[q] == stamp:
+            a = min(old_pi[q], old_pj[q])
+            rows[fill[a]] = q
+            other[fill[a]] = max(old_pi[q], old_pj[q])
+            fill[a] += 1
+    carried = 0
+    for p in range(new_pi.shape[0]):
+        a = new_pi[p]
+        b = new_pj[p]
+        for r in range(start[a], start[a + 1]):
+            if other[r] != b:
+                continue
+            q = rows[r]
+            sign = -1.0 if old_pi[q] > old_pj[q] else 1.0
+            new_lam[p] = old_lam[q]
+            for c in range(3):
+                new_ft[p, c] = sign * old_ft[q, c]
+                new_fr[p, c] = sign * old_fr[q, c]
+            new_stamp[p] = stamp
+            carried += 1
+            break
+    return carried
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
@@ -409,81 +451,90 @@ def _clamp3(x, y, z, limit):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _pair_normal_row(p, spheres, contacts):
-    """One Gauss-Seidel update of contact p's normal impulse (accumulated, lambda >= 0)."""
+def _normal_sweep(m, spheres, contacts):
+    """One Gauss-Seidel sweep of the m contacts' normal impulses (accumulated, lambda >= 0).
+    The arrays are read from the bundles once, before the loop: read per contact, the
+    friction sweep ran 7x slower."""
     vel = spheres.vel
     inv_mass = spheres.inv_mass
-    i = np.uint64(contacts.ci[p])  # unsigned: no negative-index wraparound test per access
-    j = np.uint64(contacts.cj[p])
+    ci = contacts.ci
+    cj = contacts.cj
     normal = contacts.normal
+    target = contacts.target
     lam = contacts.lam
-    wi = inv_mass[i]
-    wj = inv_mass[j]
-    nx = normal[p, 0]
-    ny = normal[p, 1]
-    nz = normal[p, 2]
-    vn = ((vel[j, 0] - vel[i, 0]) * nx + (vel[j, 1] - vel[i, 1]) * ny
-          + (vel[j, 2] - vel[i, 2]) * nz)
-    old = lam[p]
-    new_lam = max(old + (contacts.target[p] - vn) / (wi + wj), 0.0)
-    lam[p] = new_lam
-    dl = new_lam - old
-    vel[i, 0] -= dl * wi * nx
-    vel[i, 1] -= dl * wi * ny
-    vel[i, 2] -= dl * wi * nz
-    vel[j, 0] += dl * wj * nx
-    vel[j, 1] += dl * wj * ny
-    vel[j, 2] += dl * wj * nz
+    k = contacts.mass
+    for p in range(m):
+        i = np.uint64(ci[p])  # unsigned: no negative-index wraparound test per access
+        j = np.uint64(cj[p])
+        wi = inv_mass[i]
+        wj = inv_mass[j]
+        nx = normal[p, 0]
+        ny = normal[p, 1]
+        nz = normal[p, 2]
+        vn = ((vel[j, 0] - vel[i, 0]) * nx + (vel[j, 1] - vel[i, 1]) * ny
+              + (vel[j, 2] - vel[i, 2]) * nz)
+        old = lam[p]
+        new_lam = max(old + (target[p] - vn) * k[p, 0], 0.0)
+        lam[p] = new_lam
+        dl = new_lam - old
+        vel[i, 0] -= dl * wi * nx
+        vel[i, 1] -= dl * wi * ny
+        vel[i, 2] -= dl * wi * nz
+        vel[j, 0] += dl * wj * nx
+        vel[j, 1] += dl * wj * ny
+        vel[j, 2] += dl * wj * nz
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _pair_friction_rows(p, spheres, contacts, mu, mu_r):
-    """One Gauss-Seidel update of contact p's friction (the impulse that ends the slip at the
-    contact point, within Coulomb's cone mu lambda) and rolling resistance (the angular impulse
-    that ends the relative spin, within mu_r r_eff lambda), both accumulated."""
+def _friction_sweep(m, spheres, contacts, mu, mu_r):
+    """One Gauss-Seidel sweep of the m contacts' friction (the impulse that ends the slip at
+    the contact point, within Coulomb's cone mu lambda) and rolling resistance (the angular
+    impulse that ends the relative spin, within mu_r r_eff lambda), both accumulated."""
     vel = spheres.vel
     omega = spheres.omega
     radius = spheres.radius
-    inv_mass = spheres.inv_mass
-    i = np.uint64(contacts.ci[p])
-    j = np.uint64(contacts.cj[p])
+    ci = contacts.ci
+    cj = contacts.cj
     normal = contacts.normal
-    lam = contacts.lam[p]
+    k = contacts.mass
+    lamv = contacts.lam
     ft = contacts.ft
     fr = contacts.fr
-    wi = inv_mass[i]
-    wj = inv_mass[j]
-    nx = normal[p, 0]
-    ny = normal[p, 1]
-    nz = normal[p, 2]
-    tx, ty, tz, _ = _slip(vel, omega, radius, i, j, nx, ny, nz)
-    k = 1.0 / ((1.0 + SPIN) * (wi + wj))
-    ox = ft[p, 0]
-    oy = ft[p, 1]
-    oz = ft[p, 2]
-    fx, fy, fz = _clamp3(ox - tx * k, oy - ty * k, oz - tz * k, mu * lam)
-    ft[p, 0] = fx
-    ft[p, 1] = fy
-    ft[p, 2] = fz
-    mx = my = mz = 0.0
-    if mu_r > 0.0:
-        ri = radius[i]
-        rj = radius[j]
-        kr = 1.0 / (SPIN * (wi / (ri * ri) + wj / (rj * rj)))  # 1 / (1/I_i + 1/I_j)
-        ax = fr[p, 0]
-        ay = fr[p, 1]
-        az = fr[p, 2]
-        bx, by, bz = _clamp3(ax - (omega[j, 0] - omega[i, 0]) * kr,
-                             ay - (omega[j, 1] - omega[i, 1]) * kr,
-                             az - (omega[j, 2] - omega[i, 2]) * kr,
-                             mu_r * (ri * rj / (ri + rj)) * lam)
-        fr[p, 0] = bx
-        fr[p, 1] = by
-        fr[p, 2] = bz
-        mx = bx - ax
-        my = by - ay
-        mz = bz - az
-    _apply(spheres, i, j, (nx, ny, nz), 0.0, (fx - ox, fy - oy, fz - oz), (mx, my, mz))
+    for p in range(m):
+        i = np.uint64(ci[p])
+        j = np.uint64(cj[p])
+        lam = lamv[p]
+        nx = normal[p, 0]
+        ny = normal[p, 1]
+        nz = normal[p, 2]
+        tx, ty, tz, _ = _slip(vel, omega, radius, i, j, nx, ny, nz)
+        kt = k[p, 1]
+        ox = ft[p, 0]
+        oy = ft[p, 1]
+        oz = ft[p, 2]
+        fx, fy, fz = _clamp3(ox - tx * kt, oy - ty * kt, oz - tz * kt, mu * lam)
+        ft[p, 0] = fx
+        ft[p, 1] = fy
+        ft[p, 2] = fz
+        mx = 0.0
+        my = 0.0
+        mz = 0.0
+        if mu_r > 0.0:
+            kr = k[p, 2]
+            ax = fr[p, 0]
+            ay = fr[p, 1]
+            az = fr[p, 2]
+            bx, by, bz = _clamp3(ax - (omega[j, 0] - omega[i, 0]) * kr,
+                                 ay - (omega[j, 1] - omega[i, 1]) * kr,
+                                 az - (omega[j, 2] - omega[i, 2]) * kr, k[p, 3] * lam)
+            fr[p, 0] = bx
+            fr[p, 1] = by
+            fr[p, 2] = bz
+            mx = bx - ax
+            my = by - ay
+            mz = bz - az
+        _apply(spheres, i, j, (nx, ny, nz), 0.0, (fx - ox, fy - oy, fz - oz), (mx, my, mz),
+               (k[p, 4], k[p, 5], k[p, 6], k[p, 7]))
 
 
 @nb.njit(cache=True, error_model='numpy', fastmath=FMA)
@@ -518,8 +569,10 @@ def solve_contacts(m, spheres, params, contacts, acc, wall_particles, tank, wall
     for p in range(m):
         i = np.uint64(ci[p])
         j = np.uint64(cj[p])
+        k = contacts.mass
         _apply(spheres, i, j, (normal[p, 0], normal[p, 1], normal[p, 2]), lam[p],
-               (ft[p, 0], ft[p, 1], ft[p, 2]), (fr[p, 0], fr[p, 1], fr[p, 2]))
+               (ft[p, 0], ft[p, 1], ft[p, 2]), (fr[p, 0], fr[p, 1], fr[p, 2]),
+               (k[p, 4], k[p, 5], k[p, 6], k[p, 7]))
     for _ in range(params.iterations):
         # Every normal row, then every friction row: friction then only sees the slip that is
         # left once nothing moves into anything (a ball pushed by gravity against a neighbour
@@ -528,13 +581,11 @@ def solve_contacts(m, spheres, params, contacts, acc, wall_particles, tank, wall
         # carries the floor's support up a whole stack instead of one layer.
         for q in range(wall_particles.shape[0]):
             solve_wall_normal(wall_particles[q], pos, vel, tank, wall)
-        for p in range(m):
-            _pair_normal_row(p, spheres, contacts)
+        _normal_sweep(m, spheres, contacts)
         for q in range(wall_particles.shape[0]):
             solve_wall_friction(wall_particles[q], pos, vel, omega, radius, tank, mu, mu_r,
                                 wall)
-        for p in range(m):
-            _pair_friction_rows(p, spheres, contacts, mu, mu_r)
+        _friction_sweep(m, spheres, contacts, mu, mu_r)
     if params.shock:
         # One more sweep of the normal rows with shock propagation: it only acts on contacts
         # still pressing together, i.e. a stack resting on the floor, whose lower particles the

@@ -350,7 +350,7 @@ class Simulator:
         st = self.state
         return bool(np.any(self.tank.omega) or np.any(self.tank.velocity)
                     or st.n != self._asleep_n or self._pending is not None
-                    or self.cfg is not self._asleep_cfg
+                    or self.cfg != self._asleep_cfg
                     or integrate.max_surface_speed(st.vel, st.omega, st.radius, st.n) > 0.0)
 
     def run(self, duration: float) -> None:
@@ -891,7 +891,8 @@ class _Candidates:
             p = len(self.pi)
             self._contacts = balls.Contacts(
                 np.empty(p, np.int64), np.empty(p, np.int64), np.empty((p, 3)), np.empty(p),
-                np.empty(p), np.empty((p, 3)), np.empty((p, 3)), np.empty(p, np.int64))
+                np.empty(p), np.empty((p, 3)), np.empty((p, 3)), np.empty(p, np.int64),
+                np.empty((p, 8)))
 
     def contacts(self) -> balls.Contacts:
         """The contact scratch as pair_contacts and solve_contacts take it."""
