@@ -53,15 +53,9 @@ def level_pile() -> Simulator:
     return sim
 
 
-WEDGED = ('a few balls wedged in the corner between two walls and the pile keep a velocity '
-          'of ~1 cm/s that does not move them (the sweeps do not converge there), so the pile '
-          'stays awake')
-
-
 @pytest.mark.parametrize('tilt', [
     pytest.param(TILTS[0], id='30deg-x'),
-    pytest.param(TILTS[1], id='45deg-diagonal', marks=pytest.mark.xfail(strict=True,
-                                                                        reason=WEDGED)),
+    pytest.param(TILTS[1], id='45deg-diagonal'),
     pytest.param(TILTS[2], id='90deg-wall'),
 ])
 def test_a_thousand_balls_rest_after_each_tilt(level_pile, tilt):

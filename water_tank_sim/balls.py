@@ -38,7 +38,7 @@ import numba as nb
 import numpy as np
 
 from .cellgrid import counting_sort
-from .walls import (project_wall_particle, solve_wall_friction, solve_wall_normal,
+from .walls import (clamp3, project_wall_particle, solve_wall_friction, solve_wall_normal,
                     warm_wall_particle)
 
 # Fused multiply-adds only (no reassociation, no NaN/inf assumptions): shorter dependency
@@ -47,6 +47,11 @@ FMA = {'contract'}
 # A solid sphere's r^2 / I times its mass: 1 / (2/5). An impulse P at the surface changes the
 # contact point's tangential velocity by (1 + SPIN) P / m.
 SPIN = 2.5
+# A slow pair closer than this fraction of the skin counts as touching (Box2D's linear slop):
+# the sweeps stop it there instead of letting it close the last gap at gap / h, which a
+# jammed ball in a corner turned into a velocity of mm/s that the projection took back
+# every substep (it never moved and kept the pile awake).
+SLOP = 0.01
 
 
 class Spheres(NamedTuple):
@@ -305,12 +310,12 @@ def pair_contacts(spheres, pi, pj, params, contacts, acc):
                 pos[j, 2] += b * nz
         else:
             # Not an impact: a resting overlap (gap < 0, so vn >= -v_rest here) is kept with
-            # t = 0; a slow pair within the skin is kept with t = -gap / h if it can close
-            # its gap within the substep unless the sweeps add > v_spec; a fast pair not yet
-            # touching is dropped (next substep's impact keeps its energy).
+            # t = 0; a slow pair within the skin is kept with t = -(gap - slop) / h if it can
+            # close its gap within the substep unless the sweeps add > v_spec; a fast pair
+            # not yet touching is dropped (next substep's impact keeps its energy).
             if min(vn + v_rest, max((v_spec - vn) * h, 0.0) - gap) < 0.0:
                 continue
-            t = min(0.0, -gap / h)
+            t = min(0.0, (SLOP * skin - gap) / h)
             warm = acc.stamp[p] == prev
         ci[m] = i
         cj[m] = j
@@ -418,41 +423,9 @@ def _shock_weights(nz, wi, wj):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _shock_pair(p, vel, inv_mass, ci, cj, normal, target, lam):
-    """The normal row of contact p with the lower particle of a stacked pair held fixed
-    (_shock_weights); friction and spin are left as the sweeps solved them."""
-    i = np.uint64(ci[p])
-    j = np.uint64(cj[p])
-    nx = normal[p, 0]
-    ny = normal[p, 1]
-    nz = normal[p, 2]
-    wi, wj = _shock_weights(nz, inv_mass[i], inv_mass[j])
-    vn = ((vel[j, 0] - vel[i, 0]) * nx + (vel[j, 1] - vel[i, 1]) * ny
-          + (vel[j, 2] - vel[i, 2]) * nz)
-    new_lam = max(lam[p] + (target[p] - vn) / (wi + wj), 0.0)
-    dl = new_lam - lam[p]
-    lam[p] = new_lam
-    vel[i, 0] -= dl * wi * nx
-    vel[i, 1] -= dl * wi * ny
-    vel[i, 2] -= dl * wi * nz
-    vel[j, 0] += dl * wj * nx
-    vel[j, 1] += dl * wj * ny
-    vel[j, 2] += dl * wj * nz
-
-
-@nb.njit(cache=True, error_model='numpy', inline='always')
-def _clamp3(x, y, z, limit):
-    """(x, y, z) scaled down to length at most ``limit`` (>= 0)."""
-    s2 = x * x + y * y + z * z
-    if s2 > limit * limit:
-        f = limit / np.sqrt(s2)
-        return x * f, y * f, z * f
-    return x, y, z
-
-
-@nb.njit(cache=True, error_model='numpy', inline='always')
-def _normal_sweep(m, spheres, contacts):
-    """One Gauss-Seidel sweep of the m contacts' normal impulses (accumulated, lambda >= 0).
+def _normal_sweep(m, spheres, contacts, shock):
+    """One Gauss-Seidel sweep of the m contacts' normal impulses (accumulated, lambda >= 0);
+    with ``shock`` the lower particle of each stacked pair is held fixed (_shock_weights).
     The arrays are read from the bundles once, before the loop: read per contact, the
     friction sweep ran 7x slower."""
     vel = spheres.vel
@@ -471,10 +444,14 @@ def _normal_sweep(m, spheres, contacts):
         nx = normal[p, 0]
         ny = normal[p, 1]
         nz = normal[p, 2]
+        kn = k[p, 0]
+        if shock:
+            wi, wj = _shock_weights(nz, wi, wj)
+            kn = 1.0 / (wi + wj)
         vn = ((vel[j, 0] - vel[i, 0]) * nx + (vel[j, 1] - vel[i, 1]) * ny
               + (vel[j, 2] - vel[i, 2]) * nz)
         old = lam[p]
-        new_lam = max(old + (target[p] - vn) * k[p, 0], 0.0)
+        new_lam = max(old + (target[p] - vn) * kn, 0.0)
         lam[p] = new_lam
         dl = new_lam - old
         vel[i, 0] -= dl * wi * nx
@@ -512,7 +489,7 @@ def _friction_sweep(m, spheres, contacts, mu, mu_r):
         ox = ft[p, 0]
         oy = ft[p, 1]
         oz = ft[p, 2]
-        fx, fy, fz = _clamp3(ox - tx * kt, oy - ty * kt, oz - tz * kt, mu * lam)
+        fx, fy, fz = clamp3(ox - tx * kt, oy - ty * kt, oz - tz * kt, mu * lam)
         ft[p, 0] = fx
         ft[p, 1] = fy
         ft[p, 2] = fz
@@ -524,7 +501,7 @@ def _friction_sweep(m, spheres, contacts, mu, mu_r):
             ax = fr[p, 0]
             ay = fr[p, 1]
             az = fr[p, 2]
-            bx, by, bz = _clamp3(ax - (omega[j, 0] - omega[i, 0]) * kr,
+            bx, by, bz = clamp3(ax - (omega[j, 0] - omega[i, 0]) * kr,
                                  ay - (omega[j, 1] - omega[i, 1]) * kr,
                                  az - (omega[j, 2] - omega[i, 2]) * kr, k[p, 3] * lam)
             fr[p, 0] = bx
@@ -554,7 +531,6 @@ def solve_contacts(m, spheres, params, contacts, acc, wall_particles, tank, wall
     vel = spheres.vel
     omega = spheres.omega
     radius = spheres.radius
-    inv_mass = spheres.inv_mass
     ci = contacts.ci
     cj = contacts.cj
     normal = contacts.normal
@@ -581,7 +557,7 @@ def solve_contacts(m, spheres, params, contacts, acc, wall_particles, tank, wall
         # carries the floor's support up a whole stack instead of one layer.
         for q in range(wall_particles.shape[0]):
             solve_wall_normal(wall_particles[q], pos, vel, tank, wall)
-        _normal_sweep(m, spheres, contacts)
+        _normal_sweep(m, spheres, contacts, False)
         for q in range(wall_particles.shape[0]):
             solve_wall_friction(wall_particles[q], pos, vel, omega, radius, tank, mu, mu_r,
                                 wall)
@@ -591,8 +567,7 @@ def solve_contacts(m, spheres, params, contacts, acc, wall_particles, tank, wall
         # still pressing together, i.e. a stack resting on the floor, whose lower particles the
         # floor supports anyway; a landing stack is held up in one bottom-up pass instead of
         # being compressed layer by layer (the projection would need O(layers^2) sweeps).
-        for p in range(m):
-            _shock_pair(p, vel, inv_mass, ci, cj, normal, contacts.target, lam)
+        _normal_sweep(m, spheres, contacts, True)
     # The walls' normal rows have the last word: a ball wedged between a wall and the pile
     # leaves the sweeps with no velocity into the wall.
     for q in range(wall_particles.shape[0]):

@@ -336,7 +336,7 @@ def solve_wall_friction(i, pos, vel, omega, radius, tank, mu, mu_r, scratch):
         oy = ft[i, k, 1]
         oz = ft[i, k, 2]
         k1 = 1.0 / (1.0 + SPIN)
-        fx, fy, fz = _clamp3(ox - tx * k1, oy - ty * k1, oz - tz * k1, mu * lk)
+        fx, fy, fz = clamp3(ox - tx * k1, oy - ty * k1, oz - tz * k1, mu * lk)
         ft[i, k, 0] = fx
         ft[i, k, 1] = fy
         ft[i, k, 2] = fz
@@ -345,7 +345,7 @@ def solve_wall_friction(i, pos, vel, omega, radius, tank, mu, mu_r, scratch):
             ax = fr[i, k, 0]
             ay = fr[i, k, 1]
             az = fr[i, k, 2]
-            bx, by, bz = _clamp3(ax - (omega[i, 0] - tank_omega[0]),
+            bx, by, bz = clamp3(ax - (omega[i, 0] - tank_omega[0]),
                                  ay - (omega[i, 1] - tank_omega[1]),
                                  az - (omega[i, 2] - tank_omega[2]),
                                  SPIN * mu_r * lk / r)
@@ -358,8 +358,9 @@ def solve_wall_friction(i, pos, vel, omega, radius, tank, mu, mu_r, scratch):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _clamp3(x, y, z, limit):
-    """(x, y, z) scaled down to length at most ``limit`` (>= 0)."""
+def clamp3(x, y, z, limit):
+    """(x, y, z) scaled down to length at most ``limit`` (>= 0): an accumulated friction
+    impulse kept inside its cone."""
     s2 = x * x + y * y + z * z
     if s2 > limit * limit:
         f = limit / np.sqrt(s2)
