@@ -37,7 +37,7 @@
 #     every body gets sqrt(0.3) and sqrt(0.5), so every contact has 0.3 and 0.5.
 #     One ball dropped 0.3 m onto the floor (2.3 m/s) rebounds with e 0.49 in MuJoCo (its
 #     soft contact), 0.55 in PyBullet (its position correction adds a little).
-#   - rolling resistance: ours cfg.rolling_friction (0.01) resists a rolling ball; the peers
+#   - rolling resistance: ours cfg.rolling_friction (0.02) resists a rolling ball; the peers
 #     have none (the pile spreads further and rolling balls on the tilted floor keep going).
 #   - sleeping: ours skips the substeps of a still pile (cfg.sleep_speed); the peers never sleep.
 #   - precision: all float64; the peers' broad phases are theirs (MuJoCo sweep and prune,
@@ -82,7 +82,8 @@ DIFFERENCES = (
     'MuJoCo: dt 2 ms, Euler, Newton (MuJoCo-CG: CG), pyramidal cone, condim 3, solref '
     '(0.02, 0.215) for e 0.5, other options its defaults. PyBullet: DIRECT, dt 1/240 s, 50 '
     'iterations, friction sqrt(0.3) and restitution sqrt(0.5) per body (Bullet multiplies '
-    'them). Neither has rolling resistance (ours 0.01) nor sleeping (ours does). Rate columns: '
+    'them). Neither has rolling resistance (ours: rolling_friction, default 0.02) nor sleeping '
+    '(ours does). Rate columns: '
     'sim s per wall s of the phase; rest speeds over the last 0.5 s, drift of the centre of '
     'mass over the last 1 s, tank frame.')
 
