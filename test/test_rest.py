@@ -84,7 +84,7 @@ def test_a_sleeping_pile_wakes_when_the_tank_moves_or_a_ball_comes():
     """Asleep, the pile flows when the tank tilts, and a spawned block lands on it."""
     sim = Simulator(scene='cube_drop', block=(6, 6, 6))
     sim.run(5.0)
-    assert sim.asleep
+    assert sim.asleep and sim.metrics(overlap=False)['asleep']  # diagnostics say so too
     c0 = sim.tank.to_tank(_com(sim)[None])[0]
     _tilt(sim, (1.0, 0.0, 0.0), 45.0)
     sim.run(1.5)

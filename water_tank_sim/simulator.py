@@ -802,6 +802,7 @@ class Simulator:
             'com_world': [float(x) for x in com],
             'com_tank': [float(x) for x in tk.to_tank(com[None])[0]],
             'substeps': self.last_substeps,
+            'asleep': self.asleep,  # balls at rest: ticks skip the solver (see asleep)
             **(self.fluid.metrics() if self.fluid is not None else {}),
         }
 
