@@ -478,9 +478,12 @@ def _friction_sweep(m, spheres, contacts, mu, mu_r):
     ft = contacts.ft
     fr = contacts.fr
     for p in range(m):
+        lam = lamv[p]
+        if lam == 0.0 and ft[p, 0] == 0.0 and ft[p, 1] == 0.0 and ft[p, 2] == 0.0 and (
+                fr[p, 0] == 0.0 and fr[p, 1] == 0.0 and fr[p, 2] == 0.0):
+            continue  # not pressing and holding nothing: the cone is a point, nothing changes
         i = np.uint64(ci[p])
         j = np.uint64(cj[p])
-        lam = lamv[p]
         nx = normal[p, 0]
         ny = normal[p, 1]
         nz = normal[p, 2]

@@ -319,8 +319,12 @@ def solve_wall_friction(i, pos, vel, omega, radius, tank, mu, mu_r, scratch):
     fr = scratch.fr
     r = radius[i]
     for k in range(normals.shape[0]):
-        if target[i, k] == NO_CONTACT:
-            continue
+        lk = lam[i, k]
+        if target[i, k] == NO_CONTACT or (lk == 0.0 and ft[i, k, 0] == 0.0
+                                          and ft[i, k, 1] == 0.0 and ft[i, k, 2] == 0.0
+                                          and fr[i, k, 0] == 0.0 and fr[i, k, 1] == 0.0
+                                          and fr[i, k, 2] == 0.0):
+            continue  # no contact, or one not pressing and holding nothing
         nx = normals[k, 0]
         ny = normals[k, 1]
         nz = normals[k, 2]
@@ -330,7 +334,6 @@ def solve_wall_friction(i, pos, vel, omega, radius, tank, mu, mu_r, scratch):
         rvy = vel[i, 1] - wy
         rvz = vel[i, 2] - wz
         vn = rvx * nx + rvy * ny + rvz * nz
-        lk = lam[i, k]
         tx, ty, tz = _wall_slip((rvx, rvy, rvz), vn, omega, i, r, (nx, ny, nz), tank_omega)
         ox = ft[i, k, 0]
         oy = ft[i, k, 1]
