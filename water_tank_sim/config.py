@@ -44,7 +44,11 @@ class ParamSpec:
             return 'true or false'
         if kind is str:
             return 'a string'
-        unit = f'{self.length} numbers each ' if kind is tuple else ''
+        if kind is tuple:
+            unit = (f'{self.length} numbers each ' if self.length is not None
+                    else 'pairs of numbers (x, y), each ')
+        else:
+            unit = ''
         if self.lo is not None and self.hi is not None:
             return f'{unit}in [{self.lo:g}, {self.hi:g}]'
         if self.lo is not None:
@@ -108,13 +112,22 @@ SPECS: tuple[ParamSpec, ...] = (
           lo=-100.0, hi=100.0, length=3),
     _spec('emit_velocity', (0.4, 0.15, 0.0), 'emitter exit velocity [m/s, tank frame]',
           lo=-100.0, hi=100.0, length=3),
-    _spec('max_angular_speed', 2.0, 'slew limit toward tank/orientation, and |cmd_vel.angular| '
-          'clamp [rad/s]', lo=0.0, hi=100.0, live=True),
-    _spec('max_linear_speed', 2.0, '|cmd_vel.linear| clamp [m/s]', lo=0.0, hi=100.0, live=True),
-    _spec('max_travel', 0.5, 'tank centre stays within this distance of its start [m]',
+    _spec('max_angular_speed', 2.0, 'slew limit toward tank/orientation and tank/pose_cmd, and '
+          '|cmd_vel.angular| clamp [rad/s]', lo=0.0, hi=100.0, live=True),
+    _spec('max_linear_speed', 2.0, '|cmd_vel.linear| clamp, and the speed limit toward '
+          'tank/pose_cmd [m/s]', lo=0.0, hi=100.0, live=True),
+    _spec('max_linear_accel', 2.0, 'acceleration limit of the tank centre toward tank/pose_cmd '
+          '[m/s^2]', lo=0.001, hi=1000.0, live=True),
+    _spec('max_angular_accel', 4.0, 'angular acceleration limit toward tank/pose_cmd '
+          '[rad/s^2]', lo=0.001, hi=10000.0, live=True),
+    _spec('max_travel', 0.5, 'tank centre stays within this distance of its start (a '
+          'tank/pose_cmd beyond it is refused) [m]',
           lo=0.0, hi=100.0, live=True),
     _spec('cmd_timeout', 1.0, 'tank/cmd_vel is zeroed after this long without a command [s]',
           lo=0.01, hi=3600.0, live=True),
+    _spec('gauges', (), 'wave gauges: a flat list x1, y1, x2, y2, ... of points on the tank '
+          'floor [m, tank frame]; tank/gauges gives the free-surface height above the floor at '
+          'each (water scenes only; empty: none)', lo=-100.0, hi=100.0, live=True),
     # Fluid model parameters (used only by fluid scenes).
     _spec('fluid_stiffness', 1.0, 'clavet: pressure stiffness as a multiple of the default k, '
           'whose sound speed is 10*sqrt(2*g*H) (H the tank height); c grows as its square '
@@ -209,8 +222,11 @@ class Config:
     emit_velocity: tuple[float, float, float]
     max_angular_speed: float
     max_linear_speed: float
+    max_linear_accel: float
+    max_angular_accel: float
     max_travel: float
     cmd_timeout: float
+    gauges: tuple[float, ...]
     fluid_stiffness: float
     viscosity: float
     pbf_xsph: float
@@ -275,7 +291,7 @@ def coerce(spec: ParamSpec, value: Any) -> Any:
             if isinstance(value, str):
                 value = [x for x in value.replace('[', '').replace(']', '').split(',') if x.strip()]
             out = tuple(float(x) for x in value)
-            if len(out) != spec.length:
+            if len(out) != spec.length if spec.length is not None else len(out) % 2:
                 raise ValueError
         else:
             out = str(value)
@@ -295,6 +311,8 @@ def coerce(spec: ParamSpec, value: Any) -> Any:
 # Scene name -> its overrides of the defaults. scenes.register fills it, and the package's
 # __init__ imports the scenes, so config itself imports nothing else of the package.
 SCENE_DEFAULTS: dict[str, dict[str, Any]] = {}
+# Scenes with a free surface (a fluid model): the ones that take wave gauges (scenes.register).
+WATER_SCENES: set[str] = set()
 # Former scene names -> today's (filled by the scenes), named in the error for an old name.
 RENAMED_SCENES: dict[str, str] = {}
 
@@ -346,3 +364,20 @@ def _cross_check(cfg: Config) -> None:
     if cfg.max_substeps < cfg.substeps:
         msg = f'max_substeps={cfg.max_substeps} must be >= substeps={cfg.substeps}'
         raise ConfigError(msg)
+    if cfg.gauges:
+        _check_gauges(cfg)
+
+
+def _check_gauges(cfg: Config) -> None:
+    """Wave gauges need a free surface (a water scene) and must lie on the tank floor."""
+    if cfg.scene not in WATER_SCENES:
+        msg = (f'gauges: scene {cfg.scene!r} has balls, not water; a wave gauge measures a '
+               f'free surface, which only the water scenes have')
+        raise ConfigError(msg)
+    hx, hy = cfg.tank_size[0] / 2.0, cfg.tank_size[1] / 2.0
+    for k in range(0, len(cfg.gauges), 2):
+        x, y = cfg.gauges[k], cfg.gauges[k + 1]
+        if abs(x) > hx + 1e-9 or abs(y) > hy + 1e-9:
+            msg = (f'gauges: point {k // 2} ({x:g}, {y:g}) m is outside the tank floor '
+                   f'(|x| <= {hx:g}, |y| <= {hy:g} m, tank frame)')
+            raise ConfigError(msg)

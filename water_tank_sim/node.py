@@ -93,7 +93,8 @@ def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
         desc += ' (changing it resets the simulation)'
     d = ParameterDescriptor(description=desc, dynamic_typing=True)
     if spec.kind is tuple:
-        d.additional_constraints = f'{spec.length} numbers, each {spec.range_text()}'
+        d.additional_constraints = (f'{spec.length} numbers, each {spec.range_text()}'
+                                    if spec.length is not None else spec.range_text())
     else:
         d.additional_constraints = spec.range_text()
     return d

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from . import balls, cellgrid, integrate, octree, permute, walls
+from . import balls, cellgrid, gauges, integrate, octree, permute, walls
 from .config import Config, make_config
 from .errors import ConfigError, InputError
 from .fluids.models import FLUID_MODELS
@@ -18,6 +18,7 @@ from .scenes import SCENES
 from .state import ParticleState
 from .tank import DriveStatus, Tank, TankDriver, max_wall_speed
 from .timing import StageTimer
+from .wrench import Wrench, WrenchMeter, static_wrench
 
 PACKING_LIMIT = 0.6  # a spawn stops when particles would fill more than this of the tank volume
 # Spawned velocities are clamped to this speed [m/s] in their own direction: far above what a
@@ -132,6 +133,11 @@ class Simulator:
         self.threads: int | None = None
         self.last_drive = DriveStatus()
         self.last_substeps = self.cfg.substeps
+        # The contents' wrench on the tank is measured only while someone wants it (the node
+        # sets this from its subscribers and recording); `wrench` is then the last tick's.
+        self.measure_wrench = False
+        self.wrench: Wrench | None = None
+        self._meter = WrenchMeter(ballistic=self.fluid is None)
         self._reset_run()
 
     @property
@@ -201,6 +207,7 @@ class Simulator:
         self._delivered_at = -1  # the tick whose waiting sites were last looked at
         self.spawn_reports: list[SpawnResult] = []  # deliveries of pending sites, for the caller
         self.timer.clear()
+        self.wrench = None
         if self.fluid is not None:
             self.fluid.reset()
         if self.scene.populate is not None:
@@ -284,13 +291,16 @@ class Simulator:
         if 'tank_motion' in self.components:
             self.last_drive = self.driver.update(self.time, cfg.dt, cfg.max_angular_speed,
                                                  cfg.max_linear_speed, cfg.cmd_timeout,
-                                                 cfg.max_travel)
+                                                 cfg.max_travel, cfg.max_linear_accel,
+                                                 cfg.max_angular_accel)
         if 'emitter' in self.components:
             self._emit()
         self.deliver_pending()
         if self._asleep and not self._wakes():
             self.tick += 1
             self.time = self.tick / cfg.rate_hz
+            if self.measure_wrench:
+                self.wrench = static_wrench(self.state, self.tank, self._g())
             return
         self._asleep = False
         start = self.state.pos[:self.state.n].copy() if self._sleeps else None
@@ -300,9 +310,21 @@ class Simulator:
         # The tank's velocities are set once a tick (driver.update): so is its wall speed.
         self._wall_speed = max_wall_speed(self.tank)
         self._work_begin()
-        for _ in range(nsub):
-            for p in self.substep_passes:
-                p(h)
+        meter = self._meter if self.measure_wrench else None
+        if meter is None:
+            self.wrench = None
+            for _ in range(nsub):
+                for p in self.substep_passes:
+                    p(h)
+        else:
+            meter.begin()
+            g = self._g()
+            for _ in range(nsub):
+                meter.before(self._w, self.tank)
+                for p in self.substep_passes:
+                    p(h)
+                meter.after(self._w, self.tank, h, g)
+            self.wrench = meter.end()
         self._work_end()
         self.tick += 1
         self.time = self.tick / cfg.rate_hz
@@ -411,6 +433,10 @@ class Simulator:
 
     def _gz(self) -> float:
         return -self.cfg.gravity if 'gravity' in self.components else 0.0
+
+    def _g(self) -> np.ndarray:
+        """Gravity [m/s^2, world] as the passes apply it."""
+        return np.array([0.0, 0.0, self._gz()])
 
     def _pass_drift(self, h: float) -> None:
         with self.timer('integrate'):
@@ -759,6 +785,11 @@ class Simulator:
             self.emitted += 1
 
     # ----------------------------------------------------------------- measures
+    def gauge_heights(self) -> np.ndarray:
+        """(G,) free-surface height above the tank floor [m] at each point of cfg.gauges
+        (gauges.py; empty without gauges)."""
+        return gauges.heights(self)
+
     def contact_overlap(self) -> float:
         """The largest ball-ball overlap r_i + r_j - |x_i - x_j| [m] now, over the contact
         solver's candidate pairs (its Verlet list holds every pair within reach), so it costs

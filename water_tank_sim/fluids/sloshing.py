@@ -254,6 +254,32 @@ def seed_average(runs: list[dict[str, Any]], seeds: list[int]) -> dict[str, Any]
     return out
 
 
+def excite_first_mode(sim: Simulator, amplitude: float) -> float:
+    """Give the still water of ``sim`` the first mode's linear-theory velocity at a zero
+    crossing of its surface (mode_sloshing's field, surface amplitude ``amplitude`` [m] along
+    tank x).
+
+    Returns:
+        the mode's angular frequency by linear theory [rad/s].
+    """
+    lo, hi = sim.tank.vertices.min(axis=0), sim.tank.vertices.max(axis=0)
+    length = float(hi[0] - lo[0])
+    depth = water_depth(sim)
+    omega = first_mode_omega(length, depth, sim.cfg.gravity)
+    k = math.pi / length
+    st = sim.state
+    n = st.n
+    p = sim.tank.to_tank(st.pos[:n])
+    x = p[:, 0] - lo[0]
+    z = np.clip(p[:, 2] - lo[2], 0.0, depth)
+    c = amplitude * sim.cfg.gravity * k / omega / math.cosh(k * depth)
+    vel = np.zeros((n, 3))
+    vel[:, 0] = -c * np.cosh(k * z) * np.sin(k * x)
+    vel[:, 2] = c * np.sinh(k * z) * np.cos(k * x)
+    st.vel[:n] = vel @ sim.tank.rotation().T
+    return omega
+
+
 def mode_sloshing(model: str = 'pbf', radius: float = 0.025, amplitude: float = 0.01,
                   duration: float = 4.0, **overrides: Any) -> dict[str, Any]:
     """The first mode alone: still water given the mode's linear-theory velocity at t = 0.
@@ -276,26 +302,13 @@ def mode_sloshing(model: str = 'pbf', radius: float = 0.025, amplitude: float = 
     values = slosh_config(model, radius, **overrides)
     values['tilt_time'] = 3600.0
     sim = Simulator(make_config(values))
-    lo, hi = sim.tank.vertices.min(axis=0), sim.tank.vertices.max(axis=0)
-    length = float(hi[0] - lo[0])
+    omega = excite_first_mode(sim, amplitude)
     depth = water_depth(sim)
-    omega = first_mode_omega(length, depth, sim.cfg.gravity)
-    k = math.pi / length
-    st = sim.state
-    n = st.n
-    p = sim.tank.to_tank(st.pos[:n])
-    x = p[:, 0] - lo[0]
-    z = np.clip(p[:, 2] - lo[2], 0.0, depth)
-    c = amplitude * sim.cfg.gravity * k / omega / math.cosh(k * depth)
-    vel = np.zeros((n, 3))
-    vel[:, 0] = -c * np.cosh(k * z) * np.sin(k * x)
-    vel[:, 2] = c * np.sinh(k * z) * np.cos(k * x)
-    st.vel[:n] = vel @ sim.tank.rotation().T
     rec = record(sim, duration)
     fit = fit_damped_cosine(rec['t'], rec['com'][:, 0], omega)
     theory = 2 * math.pi / omega
     return {'period_s': fit['period_s'], 'period_theory_s': theory,
             'period_error': fit['period_s'] / theory - 1.0,
             'damping_ratio': fit['damping_ratio'], 'amplitude_m': fit['amplitude'],
-            'depth_m': depth, 'fit_quality': fit['fit_quality'], 'particles': int(n),
+            'depth_m': depth, 'fit_quality': fit['fit_quality'], 'particles': int(sim.state.n),
             'wall_s': rec['wall_s'], 'sim_s': float(rec['t'][-1]), 'steps': rec['steps']}

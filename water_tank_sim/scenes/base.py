@@ -6,7 +6,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from ..config import SCENE_DEFAULTS
+from ..config import SCENE_DEFAULTS, WATER_SCENES
 
 if TYPE_CHECKING:
     from ..simulator import Simulator
@@ -23,6 +23,8 @@ COMPONENTS = {
     'clavet': 'water: double density relaxation (Clavet, Beaudoin & Poulin 2005)',
     'flip': 'water: FLIP/APIC, particles and a MAC-grid pressure projection (Jiang et al. 2015)',
 }
+
+FLUID_COMPONENTS = {'pbf', 'clavet', 'flip'}  # the water models: a scene has at most one
 
 
 @dataclass(frozen=True)
@@ -58,4 +60,6 @@ def register(scene: Scene) -> Scene:
         raise ValueError(msg)
     SCENES[scene.name] = scene
     SCENE_DEFAULTS[scene.name] = scene.overrides
+    if set(scene.components) & FLUID_COMPONENTS:
+        WATER_SCENES.add(scene.name)
     return scene
