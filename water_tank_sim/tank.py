@@ -9,10 +9,14 @@ from typing import NamedTuple
 import numpy as np
 from msg_adapters.geometry import safe_norm
 
+from .config import SPEC_BY_NAME
 from .errors import InputError
 from .quaternion import quat_conj, quat_integrate, quat_mul, quat_to_axis_angle, quat_to_matrix
 
 IDENTITY_Q = np.array([0.0, 0.0, 0.0, 1.0])
+# update()'s acceleration limits for callers that pass only the speed limits.
+_ACCEL_DEFAULT = (SPEC_BY_NAME['max_linear_accel'].default,
+                  SPEC_BY_NAME['max_angular_accel'].default)
 
 
 class TankWalls(NamedTuple):
@@ -207,12 +211,29 @@ def polyhedron(normals: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, li
     return vertices, faces, edges
 
 
+# Pose targets: a part (position or attitude) is reached once its remaining error is below
+# this [m or rad] and its velocity below one tick's change at the acceleration limit; the
+# driver then snaps it onto the target (the only step in its motion that is not v * dt).
+POSE_TOLERANCE = 1e-9
+# The velocity of the last moving tick is a * dt up to the round-off of its sum of a * dt
+# steps; this relative slack lets it stop on the target that tick instead of the next.
+SNAP_SLACK = 1e-12
+
+
 @dataclass
 class DriveStatus:
     """What the driver did in one tick, for warnings and diagnostics."""
 
     travel_clamped: bool = False
     cmd_timed_out: bool = False
+
+
+class PoseTarget(NamedTuple):
+    """A pose target: position (3,) [m, world] of the tank centre and orientation (4,) unit
+    quaternion x, y, z, w, tank -> world."""
+
+    position: np.ndarray
+    orientation: np.ndarray
 
 
 class TankDriver:
@@ -224,12 +245,23 @@ class TankDriver:
     - ``set_cmd_vel``: world-frame angular [rad/s] and linear [m/s] velocity, clamped to the
       limits, zeroed when no command arrives for ``cmd_timeout`` [s]; a non-zero angular part
       cancels the attitude target.
-    - The tank centre stays within ``max_travel`` [m] of where it started (clamped).
+    - ``set_target_pose``: the tank centre moves to the target position [m, world] and the
+      tank turns to the target attitude, each with bounded speed (``max_linear_speed``,
+      ``max_angular_speed``) and acceleration (``max_linear_accel`` [m/s^2],
+      ``max_angular_accel`` [rad/s^2]), braking so that it stops on the target without
+      overshoot (see ``_pose_velocities``). Only this motion is acceleration-limited: the
+      attitude target and cmd_vel change the velocities at once, as they always have.
+    - The latest command wins: a pose target cancels the attitude target and the whole
+      cmd_vel (linear and angular); ``set_target_orientation`` or ``set_cmd_vel`` cancel the
+      pose target (the attitude target or the velocity command then drives the tank alone).
+    - The tank centre stays within ``max_travel`` [m] of where it started (clamped); a pose
+      target beyond it is refused.
     """
 
     def __init__(self, tank: Tank) -> None:
         self.tank = tank
         self.target: np.ndarray | None = None
+        self.pose: PoseTarget | None = None
         self.cmd_omega = np.zeros(3)
         self.cmd_vel = np.zeros(3)
         self.cmd_time: float | None = None
@@ -238,6 +270,7 @@ class TankDriver:
     def reset(self) -> None:
         """Forget every command."""
         self.target = None
+        self.pose = None
         self.cmd_omega = np.zeros(3)
         self.cmd_vel = np.zeros(3)
         self.cmd_time = None
@@ -249,13 +282,55 @@ class TankDriver:
         if q.shape != (4,) or not np.all(np.isfinite(q)) or safe_norm(q) < 1e-9:
             msg = 'orientation target must be a finite, non-zero quaternion'
             raise InputError(msg)
-        with np.errstate(over='ignore'):
-            norm = float(np.linalg.norm(q))
-        if not math.isfinite(norm):  # its squares overflow (|q_i| > 1e154): scale first
-            q = q / float(np.max(np.abs(q)))
-            norm = float(np.linalg.norm(q))
-        self.target = q / norm
+        self.target = unit_quaternion(q)
         self.cmd_omega = np.zeros(3)
+        self.pose = None
+
+    def set_target_pose(self, position: np.ndarray, q_xyzw: np.ndarray,
+                        max_travel: float) -> None:
+        """Move to this pose: tank centre ``position`` (3,) [m, world] and attitude ``q_xyzw``
+        (quaternion x, y, z, w, tank -> world; a non-unit one is normalised).
+
+        Args:
+            position: target of the tank centre [m, world].
+            q_xyzw: target attitude.
+            max_travel: how far the centre may be from ``home`` [m] (cfg.max_travel).
+
+        Raises:
+            InputError: a non-finite position or quaternion, a zero quaternion, or a position
+                farther than ``max_travel`` from home.
+        """
+        pos = self.check_pose(position, max_travel)
+        q = np.asarray(q_xyzw, dtype=np.float64)
+        if q.shape != (4,) or not np.all(np.isfinite(q)):
+            msg = (f'pose target: orientation must be 4 finite numbers (x, y, z, w), got '
+                   f'{q.tolist()}')
+            raise InputError(msg)
+        if safe_norm(q) < 1e-9:
+            msg = 'pose target: orientation quaternion has zero norm'
+            raise InputError(msg)
+        self.pose = PoseTarget(pos.copy(), unit_quaternion(q))
+        self.target = None
+        self.cmd_vel = np.zeros(3)
+        self.cmd_omega = np.zeros(3)
+        self.cmd_time = None
+
+    def check_pose(self, position: np.ndarray, max_travel: float) -> np.ndarray:
+        """The position of a pose target as (3,) float64 [m, world], if the tank may go there.
+
+        Raises:
+            InputError: not 3 finite numbers, or farther than ``max_travel`` [m] from home.
+        """
+        pos = np.asarray(position, dtype=np.float64)
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            msg = f'pose target: position must be 3 finite numbers [m], got {pos.tolist()}'
+            raise InputError(msg)
+        dist = safe_norm(pos - self.home)
+        if not dist <= max_travel:
+            msg = (f'pose target: position is {dist:.6g} m from the tank home '
+                   f'{self.home.tolist()}, beyond max_travel = {max_travel:g} m; ignored')
+            raise InputError(msg)
+        return pos
 
     def set_cmd_vel(self, linear: np.ndarray, angular: np.ndarray, now: float) -> None:
         """A velocity command received at sim time ``now`` [s] (world frame)."""
@@ -267,12 +342,26 @@ class TankDriver:
         self.cmd_vel = linear.copy()
         self.cmd_omega = angular.copy()
         self.cmd_time = now
+        self.pose = None
         if np.any(angular):
             self.target = None
 
     def update(self, now: float, dt: float, max_angular: float, max_linear: float,
-               timeout: float, max_travel: float) -> DriveStatus:
-        """Set the tank's omega and velocity for the tick starting at ``now`` lasting ``dt``."""
+               timeout: float, max_travel: float, max_linear_accel: float = _ACCEL_DEFAULT[0],
+               max_angular_accel: float = _ACCEL_DEFAULT[1]) -> DriveStatus:
+        """Set the tank's omega and velocity for the tick starting at ``now`` lasting ``dt``.
+
+        Args:
+            now: sim time [s] at the start of the tick.
+            dt: tick length [s].
+            max_angular: angular speed limit [rad/s].
+            max_linear: linear speed limit [m/s].
+            timeout: cmd_vel is zeroed after this long without a command [s].
+            max_travel: the centre stays within this distance of home [m].
+            max_linear_accel: acceleration limit toward a pose target [m/s^2].
+            max_angular_accel: angular acceleration limit toward a pose target [rad/s^2].
+                Both acceleration limits default to the configuration's defaults.
+        """
         status = DriveStatus()
         tank = self.tank
         if self.cmd_time is not None and now - self.cmd_time > timeout:
@@ -280,27 +369,120 @@ class TankDriver:
             self.cmd_omega = np.zeros(3)
             self.cmd_time = None
             status.cmd_timed_out = True
-        omega = clamp_norm(self.cmd_omega, max_angular)
-        if self.target is not None:
-            err = quat_mul(self.target, quat_conj(tank.orientation))
-            angle, axis = quat_to_axis_angle(err)
-            if angle < 1e-12:
-                omega = np.zeros(3)
-                tank.orientation = self.target.copy()
-                self.target = None
-            else:
-                # Never overshoot: arrive in whole ticks at no more than the slew limit.
-                omega = axis * min(max_angular, angle / dt)
-        vel = clamp_norm(self.cmd_vel, max_linear)
+        limit = max_travel
+        if self.pose is not None:
+            vel, omega = self._pose_velocities(dt, (max_linear, max_linear_accel),
+                                               (max_angular, max_angular_accel))
+            limit = max_travel + POSE_TOLERANCE  # round-off of a target on the bound
+        else:
+            omega = clamp_norm(self.cmd_omega, max_angular)
+            if self.target is not None:
+                err = quat_mul(self.target, quat_conj(tank.orientation))
+                angle, axis = quat_to_axis_angle(err)
+                if angle < 1e-12:
+                    omega = np.zeros(3)
+                    tank.orientation = self.target.copy()
+                    self.target = None
+                else:
+                    # Never overshoot: arrive in whole ticks at no more than the slew limit.
+                    omega = axis * min(max_angular, angle / dt)
+            vel = clamp_norm(self.cmd_vel, max_linear)
         nxt = tank.position + vel * dt - self.home
         dist = float(np.linalg.norm(nxt))
-        if dist > max_travel:
+        if dist > limit:
             nxt *= max_travel / dist
             vel = (self.home + nxt - tank.position) / dt
             status.travel_clamped = True
         tank.omega = omega
         tank.velocity = vel
         return status
+
+    def _pose_velocities(self, dt: float, linear: tuple[float, float],
+                         angular: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+        """Velocity [m/s] and omega [rad/s] of this tick toward the pose target.
+
+        Per part, with the error e (the position error [m], or the rotation vector axis * angle
+        of target * conj(current) [rad]), its size d, the current velocity v and the limits
+        (v_max, a_max) = ``linear`` or ``angular``: the wanted velocity points along e with the
+        speed min(v_max, braking_speed(d)), and v moves toward it by at most a_max * dt. From
+        rest the motion is a straight line (a rotation about one axis) that stops exactly on
+        the target. A part whose d and |v| are within POSE_TOLERANCE and a_max * dt snaps onto
+        the target at rest; the target is done when both parts are.
+        """
+        tank, pose = self.tank, self.pose
+        e_lin = pose.position - tank.position
+        d_lin = float(np.linalg.norm(e_lin))
+        vel = approach_velocity(e_lin, d_lin, tank.velocity, linear, dt)
+        q_err = quat_mul(pose.orientation, quat_conj(tank.orientation))
+        d_ang, axis = quat_to_axis_angle(q_err)
+        omega = approach_velocity(axis * d_ang, d_ang, tank.omega, angular, dt)
+        snapped = 0
+        if vel is None:
+            tank.position = pose.position.copy()
+            vel = np.zeros(3)
+            snapped += 1
+        if omega is None:
+            tank.orientation = pose.orientation.copy()
+            omega = np.zeros(3)
+            snapped += 1
+        if snapped:
+            tank.update_world_planes()  # the snap is a pose change even if no substep runs
+        if snapped == 2:
+            self.pose = None
+        return vel, omega
+
+
+def unit_quaternion(q: np.ndarray) -> np.ndarray:
+    """A finite non-zero quaternion (4,) scaled to unit norm (also when its squares
+    overflow)."""
+    with np.errstate(over='ignore'):
+        norm = float(np.linalg.norm(q))
+    if not math.isfinite(norm):  # its squares overflow (|q_i| > 1e154): scale first
+        q = q / float(np.max(np.abs(q)))
+        norm = float(np.linalg.norm(q))
+    return q / norm
+
+
+def braking_speed(dist: float, accel: float, dt: float) -> float:
+    """The fastest speed [m/s or rad/s] to move at this tick over a remaining distance
+    ``dist`` [m or rad] such that slowing down by at most ``accel * dt`` per tick afterwards
+    stops exactly at the target, never past it.
+
+    With u = accel * dt and D = accel * dt^2, moving at s this tick and then at s - u,
+    s - 2u, ... down to 0 covers B(s) = dt * sum_j max(s - j u, 0); B(k u) = D k (k + 1) / 2
+    and B is linear between, so s = B^-1(dist). It is at most dist / dt (one tick), and
+    B(s) - s dt = B(s - u): the next tick's braking speed is exactly s - u, so following it
+    never needs more than the acceleration limit (the continuous sqrt(2 a d) would).
+    """
+    if not dist > 0.0:
+        return 0.0
+    u = accel * dt
+    big_d = u * dt
+    k = math.floor((math.sqrt(1.0 + 8.0 * dist / big_d) - 1.0) / 2.0)
+    while k > 0 and big_d * k * (k + 1) / 2.0 > dist:  # round-off of the square root
+        k -= 1
+    while big_d * (k + 1) * (k + 2) / 2.0 <= dist:
+        k += 1
+    return k * u + (dist - big_d * k * (k + 1) / 2.0) / (dt * (k + 1))
+
+
+def approach_velocity(err: np.ndarray, dist: float, vel: np.ndarray,
+                      limits: tuple[float, float], dt: float) -> np.ndarray | None:
+    """This tick's velocity (3,) toward a target at error ``err`` (3,) of size ``dist``,
+    from velocity ``vel`` (3,), with ``limits`` = (speed, acceleration); None when the target
+    is reached (dist < POSE_TOLERANCE and |vel| <= accel * dt, to SNAP_SLACK): snap onto it
+    at rest.
+
+    Units: [m, m/s, m/s^2] for a position, [rad, rad/s, rad/s^2] for a rotation vector.
+    """
+    speed, accel = limits
+    step = accel * dt
+    if dist < POSE_TOLERANCE and float(np.linalg.norm(vel)) <= step * (1.0 + SNAP_SLACK):
+        return None
+    want = np.zeros(3)
+    if dist > 0.0:
+        want = err * (min(speed, braking_speed(dist, accel, dt)) / dist)
+    return vel + clamp_norm(want - vel, step)
 
 
 def clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
@@ -320,5 +502,6 @@ def max_wall_speed(tank: Tank) -> float:
                  * tank.bounding_radius)
 
 
-__all__ = ['Tank', 'TankDriver', 'TankWalls', 'DriveStatus', 'clamp_norm', 'polyhedron',
-           'max_wall_speed', 'safe_norm']
+__all__ = ['Tank', 'TankDriver', 'TankWalls', 'DriveStatus', 'PoseTarget', 'POSE_TOLERANCE',
+           'approach_velocity', 'braking_speed', 'clamp_norm', 'polyhedron', 'max_wall_speed',
+           'safe_norm', 'unit_quaternion']
