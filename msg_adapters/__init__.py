@@ -1,17 +1,20 @@
 """numpy <-> ROS message conversion, for rclpy and rosbags message classes alike."""
 from __future__ import annotations
 
+from .arrays import float64_array, float64_array_to_numpy
 from .colors import COLORMAP_LEVELS, COLORMAPS, ColormapName, colormap, colormap_table
 from .errors import AdapterError, CloudError, InputError
 from .geometry import (
     point_from_msg,
     pose,
+    pose_from_msg,
     pose_stamped,
     quaternion_from_msg,
     quaternion_from_xyzw,
     safe_norm,
     twist_from_msg,
     vector3_from_msg,
+    wrench_stamped,
 )
 from .markers import TankStyle, delete_all_marker, marker, sphere_lists, tank_markers
 from .pointcloud import (
@@ -49,6 +52,8 @@ __all__ = [
     'colormap',
     'colormap_table',
     'delete_all_marker',
+    'float64_array',
+    'float64_array_to_numpy',
     'duration_from_ns',
     'duration_from_sec',
     'header',
@@ -58,6 +63,7 @@ __all__ = [
     'particle_cloud',
     'point_from_msg',
     'pose',
+    'pose_from_msg',
     'pose_stamped',
     'quaternion_from_msg',
     'quaternion_from_xyzw',
@@ -72,4 +78,5 @@ __all__ = [
     'twist_from_msg',
     'unpack_rgb',
     'vector3_from_msg',
+    'wrench_stamped',
 ]

@@ -10,9 +10,9 @@ from .errors import InputError
 from .types import MessageTypes
 
 __all__ = [
-    'NORMALISE_TOLERANCE', 'ZERO_NORM', 'point_from_msg', 'pose', 'pose_stamped',
-    'quaternion_from_msg', 'quaternion_from_xyzw', 'safe_norm', 'twist_from_msg',
-    'vector3_from_msg',
+    'NORMALISE_TOLERANCE', 'ZERO_NORM', 'point_from_msg', 'pose', 'pose_from_msg',
+    'pose_stamped', 'quaternion_from_msg', 'quaternion_from_xyzw', 'safe_norm',
+    'twist_from_msg', 'vector3_from_msg', 'wrench_stamped',
 ]
 
 #: Quaternions with a norm below this are rejected (no meaningful rotation).
@@ -209,3 +209,48 @@ def pose_stamped(types: MessageTypes, header: Any, position: ArrayLike,
         InputError: non-finite values, wrong shapes or a zero quaternion.
     """
     return types.PoseStamped(header=header, pose=pose(types, position, orientation_xyzw))
+
+
+def pose_from_msg(msg: Any, what: str = 'pose') -> tuple[np.ndarray, np.ndarray, bool]:
+    """Convert a ``geometry_msgs/msg/Pose`` to numpy.
+
+    Args:
+        msg: the pose (either backend) [m, in the frame of its header].
+        what: prefix of error messages, e.g. ``'tank/pose_cmd'``.
+
+    Returns:
+        ``(position, q, was_normalised)``: (3,) float64 [m], (4,) float64 unit quaternion
+        x, y, z, w, and True when the quaternion's norm was off 1 (see quaternion_from_msg).
+
+    Raises:
+        InputError: a NaN or infinite component, or a zero quaternion.
+    """
+    try:
+        position, orientation = msg.position, msg.orientation
+    except AttributeError as exc:
+        text = f'{what}: expected a pose with position and orientation ({exc}); ignored'
+        raise InputError(text) from exc
+    p = _xyz(position, f'{what}.position')
+    q, normalised = quaternion_from_msg(orientation, f'{what}.orientation')
+    return p, q, normalised
+
+
+def wrench_stamped(types: MessageTypes, header: Any, force: ArrayLike,
+                   torque: ArrayLike) -> Any:
+    """Build a ``geometry_msgs/msg/WrenchStamped``.
+
+    Args:
+        types: message classes of the backend.
+        header: header whose ``frame_id`` the wrench is expressed in (axes and moment point).
+        force: (3,) [N]; torque: (3,) [N m].
+
+    Returns:
+        The stamped wrench.
+    """
+    cls = types.message_class('geometry_msgs/msg/WrenchStamped')
+    vec = types.message_class('geometry_msgs/msg/Vector3')
+    wrench = types.message_class('geometry_msgs/msg/Wrench')
+    fx, fy, fz = (float(v) for v in force)
+    tx, ty, tz = (float(v) for v in torque)
+    return cls(header=header, wrench=wrench(force=vec(x=fx, y=fy, z=fz),
+                                            torque=vec(x=tx, y=ty, z=tz)))

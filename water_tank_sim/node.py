@@ -20,7 +20,7 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Point, PoseStamped, Quaternion, Twist
+from geometry_msgs.msg import Point, PoseStamped, Quaternion, Twist, WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -28,6 +28,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Empty, SetBool, Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -35,13 +36,13 @@ import msg_adapters as ma
 
 from . import live, realtime
 from .config import SPEC_BY_NAME, SPECS, Config, ParamSpec, coerce, make_config
-from .errors import ConfigError
+from .errors import ConfigError, InputError
 from .node_params import NODE_SPECS, parse_cloud_fields
 from .publish import Status, TickPublisher
 from .simulator import Simulator, block_refusal
 
 NODE_SPEC_BY_NAME = {s.name: s for s in NODE_SPECS}
-REJECT_KINDS = ('orientation', 'cmd_vel', 'cmd_vel_clamped', 'spawn', 'spawn_cloud',
+REJECT_KINDS = ('orientation', 'cmd_vel', 'cmd_vel_clamped', 'pose_cmd', 'spawn', 'spawn_cloud',
                 'spawn_dropped', 'parameter', 'step_not_paused')
 
 
@@ -153,17 +154,21 @@ class WaterTankNode(Node):
         self.pub_tank = self.create_publisher(MarkerArray, 'tank/markers', qos_latched())
         self.pub_spheres = self.create_publisher(Marker, 'particles/markers', qos_default())
         self.pub_pose = self.create_publisher(PoseStamped, 'tank/pose', qos_default())
+        self.pub_wrench = self.create_publisher(WrenchStamped, 'tank/wrench', qos_default())
+        self.pub_gauges = self.create_publisher(Float64MultiArray, 'tank/gauges', qos_default())
         self.pub_diag = self.create_publisher(DiagnosticArray, 'diagnostics', qos_default())
         self.pub_clock = self.create_publisher(Clock, '/clock', qos_clock())
         self.publisher = TickPublisher(self.types, self.get_fully_qualified_name())
         self.sink = NodeSink(self, {
             'particles': self.pub_cloud, 'tank/markers': self.pub_tank,
             'particles/markers': self.pub_spheres, 'tank/pose': self.pub_pose,
+            'tank/wrench': self.pub_wrench, 'tank/gauges': self.pub_gauges,
             'diagnostics': self.pub_diag, '/clock': self.pub_clock})
 
         self.create_subscription(Quaternion, 'tank/orientation', self._on_orientation,
                                  qos_input())
         self.create_subscription(Twist, 'tank/cmd_vel', self._on_cmd_vel, qos_input())
+        self.create_subscription(PoseStamped, 'tank/pose_cmd', self._on_pose_cmd, qos_input())
         self.create_subscription(Point, 'spawn', self._on_spawn, qos_input())
         self.create_subscription(PointCloud2, 'spawn_cloud', self._on_spawn_cloud, qos_input())
 
@@ -375,6 +380,29 @@ class WaterTankNode(Node):
         self._enqueue('tank/cmd_vel', msg,
                       lambda: self.sim.driver.set_cmd_vel(lin, ang, self.sim.time))
 
+    def _on_pose_cmd(self, msg: PoseStamped) -> None:
+        world = self.node_opts['frame_id']
+        frame = getattr(getattr(msg, 'header', None), 'frame_id', None)
+        if frame != world:
+            self._reject('pose_cmd', f'tank/pose_cmd: header.frame_id {frame!r} is not the world '
+                         f'frame {world!r} (there is no tf here to transform it); ignored')
+            return
+        try:
+            pos, q, normalised = ma.pose_from_msg(msg.pose, 'tank/pose_cmd')
+            self.sim.driver.check_pose(pos, self.cfg.max_travel)
+        except (ma.InputError, InputError) as exc:
+            self._reject('pose_cmd', str(exc))
+            return
+        if normalised:
+            self._warn('normalised', 'tank/pose_cmd: quaternion was not unit; normalised')
+
+        def apply() -> None:
+            try:  # max_travel may have changed since the check
+                self.sim.driver.set_target_pose(pos, q, self.sim.cfg.max_travel)
+            except InputError as exc:
+                self._reject('pose_cmd', str(exc))
+        self._enqueue('tank/pose_cmd', msg, apply)
+
     def _on_spawn(self, msg: Point) -> None:
         try:
             centre = ma.point_from_msg(msg, 'spawn')
@@ -474,6 +502,7 @@ class WaterTankNode(Node):
             if self.paused:
                 self._step_requests -= 1
             t0 = time.perf_counter()
+            self.sim.measure_wrench = self.sink.wants('tank/wrench')
             self.sim.step()
             self._step_ms = (time.perf_counter() - t0) * 1e3
             if self.recorder is not None:

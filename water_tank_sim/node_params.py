@@ -8,6 +8,8 @@ from .config import ParamSpec
 NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('frame_id', 'world', 'frame of particles, tank pose and markers (the world frame)',
               live=True),
+    ParamSpec('tank_frame', 'tank', "frame of tank/wrench: the tank's body frame, origin at the "
+              'tank centre', live=True),
     ParamSpec('publish_clock', False, 'publish /clock and stamp everything with sim time',
               live=True),
     ParamSpec('color_mode', 'auto', 'particle colours: auto (balls by speed, water by the '

@@ -8,7 +8,7 @@ import numpy as np
 
 import msg_adapters as ma
 
-from . import cloudcols
+from . import cloudcols, gauges
 from .simulator import Simulator
 
 SPEED_MAP = 'viridis'
@@ -116,6 +116,20 @@ def tank_markers(types: ma.MessageTypes, header: Any, sim: Simulator) -> Any:
 def tank_pose(types: ma.MessageTypes, header: Any, sim: Simulator) -> Any:
     """The tank pose (PoseStamped) in the world frame."""
     return ma.pose_stamped(types, header, sim.tank.position, sim.tank.orientation)
+
+
+def tank_wrench(types: ma.MessageTypes, header: Any, sim: Simulator) -> Any:
+    """The contents' wrench on the tank (WrenchStamped): force [N] and torque [N m] about the
+    tank centre in tank axes, the last tick's mean (header: the tank frame)."""
+    return ma.wrench_stamped(types, header, sim.wrench.force, sim.wrench.torque)
+
+
+def gauge_array(types: ma.MessageTypes, header: Any, sim: Simulator) -> Any:
+    """The wave gauges (Float64MultiArray): free-surface height above the floor [m] at each
+    point of cfg.gauges; the dimension's label names them, 'x=..,y=..' [m, tank frame],
+    separated by ';'."""
+    label = ';'.join(gauges.gauge_names(sim.cfg.gauges))
+    return ma.float64_array(types, sim.gauge_heights(), label)
 
 
 def diagnostic_values(sim: Simulator, extra: dict[str, Any]) -> list[tuple[str, str]]:

@@ -63,12 +63,13 @@ class TickPublisher:
              header: Any, stepped: bool) -> None:
         """Send one tick's outputs that the sink wants, in this order: /clock (only after a
         step, with publish_clock), particles, particles/markers, tank/markers (only when the
-        tank moved since the last time they were sent), tank/pose.
+        tank moved since the last time they were sent), tank/pose, tank/wrench (when the tick
+        measured it: sim.measure_wrench), tank/gauges (water scenes with cfg.gauges).
 
         Args:
             sim: the simulator after the tick.
             sink: where the messages go.
-            opts: node options (frame_id, publish_clock, color_mode, color_max).
+            opts: node options (frame_id, tank_frame, publish_clock, color_mode, color_max).
             fields: the cloud's fields after x, y, z (node_params.parse_cloud_fields).
             header: the header of every message of this tick.
             stepped: the tick stepped the simulation (else it only applied inputs).
@@ -89,6 +90,11 @@ class TickPublisher:
             sink.send('tank/markers', outputs.tank_markers(types, header, sim))
         if sink.wants('tank/pose'):
             sink.send('tank/pose', outputs.tank_pose(types, header, sim))
+        if sim.wrench is not None and sink.wants('tank/wrench'):
+            in_tank = self.header(opts['tank_frame'], header.stamp)
+            sink.send('tank/wrench', outputs.tank_wrench(types, in_tank, sim))
+        if sim.cfg.gauges and sim.fluid is not None and sink.wants('tank/gauges'):
+            sink.send('tank/gauges', outputs.gauge_array(types, header, sim))
 
     def diagnostics(self, sim: Simulator, sink: Sink, header: Callable[[], Any],
                     extra: dict[str, Any], judge: Callable[[dict[str, str]], Status]) -> bool:

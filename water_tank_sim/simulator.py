@@ -216,7 +216,9 @@ class Simulator:
     def reset(self, cfg: Config | None = None) -> None:
         """Back to t = 0 with the scene's initial particles (optionally with a new config)."""
         if cfg is not None and cfg != self.cfg:
+            measure = self.measure_wrench
             self.__init__(cfg)
+            self.measure_wrench = measure
             return
         self._reset_run()
 

@@ -79,12 +79,15 @@ OUTPUTS = (
     TopicSpec('tank/markers', 'visualization_msgs/msg/MarkerArray', QOS_LATCHED, 'output'),
     TopicSpec('particles/markers', 'visualization_msgs/msg/Marker', QOS_DEFAULT, 'output'),
     TopicSpec('tank/pose', 'geometry_msgs/msg/PoseStamped', QOS_DEFAULT, 'output'),
+    TopicSpec('tank/wrench', 'geometry_msgs/msg/WrenchStamped', QOS_DEFAULT, 'output'),
+    TopicSpec('tank/gauges', 'std_msgs/msg/Float64MultiArray', QOS_DEFAULT, 'output'),
     TopicSpec('diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', QOS_DEFAULT, 'output'),
     TopicSpec('/clock', 'rosgraph_msgs/msg/Clock', QOS_CLOCK, 'output'),
 )
 INPUTS = (
     TopicSpec('tank/orientation', 'geometry_msgs/msg/Quaternion', QOS_INPUT, 'input'),
     TopicSpec('tank/cmd_vel', 'geometry_msgs/msg/Twist', QOS_INPUT, 'input'),
+    TopicSpec('tank/pose_cmd', 'geometry_msgs/msg/PoseStamped', QOS_INPUT, 'input'),
     TopicSpec('spawn', 'geometry_msgs/msg/Point', QOS_INPUT, 'input'),
     TopicSpec('spawn_cloud', 'sensor_msgs/msg/PointCloud2', QOS_INPUT, 'input'),
 )
@@ -94,13 +97,13 @@ TOPICS: tuple[TopicSpec, ...] = (*OUTPUTS, *INPUTS, EVENTS, CONFIG)
 TOPIC_BY_KEY = {t.key: t for t in TOPICS}
 
 # Input topic key -> event kind (services and parameters have kinds of their own).
-INPUT_KINDS = {'tank/orientation': 'orientation', 'tank/cmd_vel': 'cmd_vel', 'spawn': 'spawn',
-               'spawn_cloud': 'spawn_cloud'}
+INPUT_KINDS = {'tank/orientation': 'orientation', 'tank/cmd_vel': 'cmd_vel',
+               'tank/pose_cmd': 'pose_cmd', 'spawn': 'spawn', 'spawn_cloud': 'spawn_cloud'}
 KIND_TOPIC = {v: k for k, v in INPUT_KINDS.items()}
 # Event kinds without a message of their own.
 SERVICE_KINDS = ('spawn_block', 'reset', 'pause', 'step')
 # Every kind of the events log:
-#   orientation, cmd_vel, spawn, spawn_cloud: an input took effect; its message is the
+#   orientation, cmd_vel, pose_cmd, spawn, spawn_cloud: an input took effect; its message is the
 #       event's `index`-th message on `topic`.
 #   spawn_block, reset: a service request took effect.  pause: {"paused": bool}.
 #   step: the `step` service stepped once while paused (information; the step is counted).

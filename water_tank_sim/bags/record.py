@@ -30,7 +30,8 @@ from .writer import BackgroundWriter, SplitWriter, WriterTopic
 # Outputs a recorder asks the node to build even when nobody subscribes. particles/markers is
 # left out: it repeats the cloud and is the costliest message to build (it is still recorded
 # while someone subscribes, since the node then publishes it).
-WANTED_OUTPUTS = frozenset({'particles', 'tank/pose', 'diagnostics', 'tank/markers', '/clock'})
+WANTED_OUTPUTS = frozenset({'particles', 'tank/pose', 'diagnostics', 'tank/markers', '/clock',
+                            'tank/wrench', 'tank/gauges'})
 # A headless run has no wall clock to fall behind, nor inputs to refuse: its status is fixed.
 HEADLESS_STATUS = Status('ok', 'running (headless)')
 
@@ -392,6 +393,7 @@ class HeadlessRecorder(_Recorder):
                               fmt=BagFormat(storage, version, split_size, split_duration),
                               queue=WriteQueue(threaded=threaded, block=True))
         self.publisher = TickPublisher(self.types, 'water-tank run')
+        sim.measure_wrench = True  # the recording holds tank/wrench
         self._next_status = float(opts['status_period'])
         self._error_told = False
 

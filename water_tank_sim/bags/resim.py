@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import collections
+import contextlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +23,7 @@ import msg_adapters as ma
 
 from .. import outputs
 from ..config import make_config
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from ..node_params import parse_cloud_fields
 from ..scenes.water import BAG1_NAMES
 from ..simulator import Simulator
@@ -95,6 +96,10 @@ def apply_input(sim: Simulator, kind: str, msg: Any) -> None:
     elif kind == 'cmd_vel':
         lin, ang = ma.twist_from_msg(msg, 'tank/cmd_vel')
         sim.driver.set_cmd_vel(lin, ang, sim.time)
+    elif kind == 'pose_cmd':
+        pos, q, _ = ma.pose_from_msg(msg.pose, 'tank/pose_cmd')
+        with contextlib.suppress(InputError):  # refused when it took effect, as by the node
+            sim.driver.set_target_pose(pos, q, sim.cfg.max_travel)
     elif kind == 'spawn':
         sim.spawn_block(ma.point_from_msg(msg, 'spawn'))
     elif kind == 'spawn_cloud':
