@@ -319,10 +319,10 @@ class Simulator:
                 for p in self.substep_passes:
                     p(h)
         else:
-            meter.begin()
+            meter.begin(self._w)
             g = self._g()
             for _ in range(nsub):
-                meter.before(self._w, self.tank)
+                meter.before(self.tank)
                 for p in self.substep_passes:
                     p(h)
                 meter.after(self._w, self.tank, h, g)

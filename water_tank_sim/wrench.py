@@ -77,6 +77,8 @@ class WrenchMeter:
     Call begin() before a tick's substeps, before() and after() around each substep, and
     end() after them; ``ballistic``: the drift is exact ballistic flight (balls) rather than
     x += v h after v += g h (water), which sets gravity's angular impulse (module header).
+    The moments are summed about the world origin once per substep boundary (a substep's end
+    is the next one's start) and moved to the tank centre by L_o = L - o x P, S_o = S - M o.
     """
 
     def __init__(self, ballistic: bool) -> None:
@@ -87,16 +89,16 @@ class WrenchMeter:
         self._sum = np.zeros(6)
         self._count = 0
 
-    def begin(self) -> None:
+    def begin(self, parts) -> None:
+        """Moments at the tick's start. ``parts``: pos, vel, omega, radius, inv_mass, n (a
+        ParticleState or the working copies)."""
         self._sum[:] = 0.0
         self._count = 0
+        _moments(parts, self._p0)
 
-    def before(self, parts, tank) -> None:
-        """Moments at a substep's start. ``parts``: pos, vel, omega, radius, inv_mass, n (a
-        ParticleState or the working copies); ``tank``: the Tank."""
+    def before(self, tank) -> None:
+        """A substep starts: its moment point is the tank centre now."""
         self._origin = tank.position.copy()
-        momentum_sums(parts.pos, parts.vel, parts.omega, parts.radius, parts.inv_mass, parts.n,
-                      self._origin, self._p0)
 
     def after(self, parts, tank, h: float, g: np.ndarray) -> None:
         """Moments at the substep's end; adds the substep's wrench (tank axes) to the tick's.
@@ -105,24 +107,34 @@ class WrenchMeter:
             h: the substep [s]; g (3,): gravity [m/s^2, world] (zero without gravity).
         """
         o = self._origin
-        momentum_sums(parts.pos, parts.vel, parts.omega, parts.radius, parts.inv_mass, parts.n,
-                      o, self._p1)
+        _moments(parts, self._p1)
         p0, p1 = self._p0, self._p1
         mass = p0[9]
         impulse = p1[0:3] - p0[0:3] - mass * g * h
-        arm = p0[6:9] * h + (0.5 * h * h * p0[0:3] if self.ballistic else 0.0)
-        angular = p1[3:6] - p0[3:6] - np.cross(arm, g)
+        s0 = p0[6:9] - mass * o
+        arm = s0 * h + (0.5 * h * h * p0[0:3] if self.ballistic else 0.0)
+        angular = (p1[3:6] - np.cross(o, p1[0:3])) - (p0[3:6] - np.cross(o, p0[0:3]))
+        angular -= np.cross(arm, g)
         force = -impulse / h
         torque = -angular / h + np.cross(o - tank.position, force)
         rot = tank.rotation()
         self._sum[0:3] += force @ rot
         self._sum[3:6] += torque @ rot
         self._count += 1
+        self._p0, self._p1 = p1, p0
 
     def end(self) -> Wrench:
         """The tick's wrench: the mean over its substeps."""
         mean = self._sum / max(self._count, 1)
         return Wrench(mean[0:3].copy(), mean[3:6].copy())
+
+
+_ZERO = np.zeros(3)
+
+
+def _moments(parts, out: np.ndarray) -> None:
+    momentum_sums(parts.pos, parts.vel, parts.omega, parts.radius, parts.inv_mass, parts.n,
+                  _ZERO, out)
 
 
 def static_wrench(parts, tank, g: np.ndarray) -> Wrench:
