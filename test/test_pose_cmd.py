@@ -11,6 +11,7 @@ from water_tank_sim.config import make_config
 from water_tank_sim.errors import InputError
 from water_tank_sim.quaternion import quat_conj, quat_from_axis_angle, quat_mul, quat_to_axis_angle
 from water_tank_sim.simulator import Simulator
+from water_tank_sim.tank import Tank, TankDriver
 
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
 TOL = 1e-12  # round-off allowance on the speed and acceleration bounds
@@ -233,3 +234,25 @@ def test_pose_motion_is_deterministic():
     a, b = run(), run()
     assert a[0].tobytes() == b[0].tobytes()
     assert a[1].tobytes() == b[1].tobytes()
+
+
+def test_parked_on_the_travel_bound_reports_no_clamp() -> None:
+    """A tank driven onto max_travel in 50 directions and then stopped reports no travel clamp
+    while parked (round-off of the bound is not a clamp)."""
+    for trial in range(50):
+        rng = np.random.default_rng(trial)
+        tank = Tank.box((1.0, 1.0, 1.0))
+        drv = TankDriver(tank)
+        v = rng.normal(size=3)
+        drv.set_cmd_vel(v * 0.7 / np.linalg.norm(v), np.zeros(3), 0.0)
+        dt, t = 1.0 / 60.0, 0.0
+        for k in range(240):
+            if k == 120:
+                drv.set_cmd_vel(np.zeros(3), np.zeros(3), t)
+            status = drv.update(t, dt, 2.0, 2.0, 100.0, 0.5)
+            for _ in range(8):
+                tank.advance(dt / 8)
+            t += dt
+            if k > 150:
+                assert not status.travel_clamped, (trial, k)
+                assert not np.any(tank.velocity)

@@ -1,15 +1,18 @@
 """The rclpy node `water_tank_sim`: steps the simulator on a timer and talks to the ROS graph."""
 
-# Callbacks (topics, services, parameters) only validate and queue; the timer's tick applies the
-# queue in arrival order, steps the simulator by the fixed 1/rate_hz, then publishes. A tick that
-# overruns is not caught up (the real-time factor says so). Publishers nobody listens to cost no
-# packing work. Bad input is refused with a throttled warning and counted in diagnostics.
+# Callbacks (topics, services, parameters) only validate and queue; the timer's tick first takes
+# every message and request still waiting in the middleware (the executor hands a callback one
+# message per wait, so under overload a queue would otherwise drain one message a tick), then
+# applies the queue in arrival order, steps the simulator by the fixed 1/rate_hz, publishes. A
+# tick that overruns is not caught up (the real-time factor says so). Publishers nobody listens
+# to cost no packing work. Bad input is refused with a throttled warning and counted in diagnostics.
 # A parameter marked live in config.SPECS applies at the next tick; any other (scene, radius,
 # tank size, ...) triggers a clean reset of the simulation with the new configuration.
 
 from __future__ import annotations
 
 import collections
+import math
 import os
 import time
 from collections.abc import Callable
@@ -43,7 +46,11 @@ from .simulator import Simulator, block_refusal
 
 NODE_SPEC_BY_NAME = {s.name: s for s in NODE_SPECS}
 REJECT_KINDS = ('orientation', 'cmd_vel', 'cmd_vel_clamped', 'pose_cmd', 'spawn', 'spawn_cloud',
-                'spawn_dropped', 'parameter', 'step_not_paused')
+                'spawn_dropped', 'spawn_speed_clamped', 'parameter', 'step_not_paused')
+APPLIED_KINDS = ('orientation', 'cmd_vel', 'pose_cmd', 'spawn', 'spawn_cloud', 'reset', 'pause',
+                 'step', 'spawn_block')
+# Frame parameters: a TF frame name (RViz2 and Foxglove drop messages with an empty one).
+FRAME_PARAMS = ('frame_id', 'tank_frame')
 
 
 def qos_default() -> QoSProfile:
@@ -60,10 +67,13 @@ def qos_input() -> QoSProfile:
 
 
 def qos_services() -> QoSProfile:
-    """Reliable, depth 256: a burst of requests is queued and every one is answered (each
-    callback only queues work, so the node serves them faster than clients send)."""
-    return QoSProfile(depth=256, reliability=ReliabilityPolicy.RELIABLE,
+    """Reliable, depth 4096: a burst of requests waits in the middleware, and every tick takes
+    all that are waiting (WaterTankNode._drain), so every one is answered."""
+    return QoSProfile(depth=SERVICE_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+
+
+SERVICE_DEPTH = 4096
 
 
 def qos_latched() -> QoSProfile:
@@ -99,6 +109,17 @@ def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
     else:
         d.additional_constraints = spec.range_text()
     return d
+
+
+def check_frame(name: str, value: str) -> None:
+    """Refuse a frame id that RViz2 and Foxglove cannot use: empty, or with spaces.
+
+    Raises:
+        ConfigError: with the reason.
+    """
+    if not value or value != value.strip() or ' ' in value:
+        raise ConfigError(f'{name}={value!r}: a frame id must be a non-empty name without '
+                          f'spaces (RViz2 and Foxglove drop messages with an empty frame)')
 
 
 class NodeSink:
@@ -137,11 +158,17 @@ class WaterTankNode(Node):
         self.types = ma.rclpy_types()
         self._queue: collections.deque[Callable[[], None]] = collections.deque()
         self.rejected = {k: 0 for k in REJECT_KINDS}
+        # Inputs and service requests that took effect, by kind (diagnostics applied_*):
+        # with rejected_*, every input sent is one or the other.
+        self.applied = {k: 0 for k in APPLIED_KINDS}
         self._warned: dict[str, tuple[float, int]] = {}
         self._declare_parameters()
         self.cfg = self._config_from_parameters()
         self.sim = Simulator(self.cfg)
         self.paused = False
+        # What the last answered pause request asked for: `step` is accepted from its reply on,
+        # before the tick that applies the pause.
+        self._pause_wanted = False
         self._step_requests = 0
         self._pending_params: dict[str, Any] = {}
         self._tick_wall: collections.deque[tuple[float, float]] = collections.deque(maxlen=512)
@@ -165,19 +192,24 @@ class WaterTankNode(Node):
             'tank/wrench': self.pub_wrench, 'tank/gauges': self.pub_gauges,
             'diagnostics': self.pub_diag, '/clock': self.pub_clock})
 
-        self.create_subscription(Quaternion, 'tank/orientation', self._on_orientation,
-                                 qos_input())
-        self.create_subscription(Twist, 'tank/cmd_vel', self._on_cmd_vel, qos_input())
-        self.create_subscription(PoseStamped, 'tank/pose_cmd', self._on_pose_cmd, qos_input())
-        self.create_subscription(Point, 'spawn', self._on_spawn, qos_input())
-        self.create_subscription(PointCloud2, 'spawn_cloud', self._on_spawn_cloud, qos_input())
+        self._input_subs = [
+            self.create_subscription(Quaternion, 'tank/orientation', self._on_orientation,
+                                     qos_input()),
+            self.create_subscription(Twist, 'tank/cmd_vel', self._on_cmd_vel, qos_input()),
+            self.create_subscription(PoseStamped, 'tank/pose_cmd', self._on_pose_cmd,
+                                     qos_input()),
+            self.create_subscription(Point, 'spawn', self._on_spawn, qos_input()),
+            self.create_subscription(PointCloud2, 'spawn_cloud', self._on_spawn_cloud,
+                                     qos_input())]
 
-        self.create_service(Empty, 'reset', self._srv_reset, qos_profile=qos_services())
-        self.create_service(SetBool, 'pause', self._srv_pause, qos_profile=qos_services())
-        self.create_service(Trigger, 'step', self._srv_step, qos_profile=qos_services())
-        self.create_service(Trigger, 'spawn_block', self._srv_spawn_block,
-                            qos_profile=qos_services())
+        self._service_list = [
+            self.create_service(Empty, 'reset', self._srv_reset, qos_profile=qos_services()),
+            self.create_service(SetBool, 'pause', self._srv_pause, qos_profile=qos_services()),
+            self.create_service(Trigger, 'step', self._srv_step, qos_profile=qos_services()),
+            self.create_service(Trigger, 'spawn_block', self._srv_spawn_block,
+                                qos_profile=qos_services())]
 
+        self.add_pre_set_parameters_callback(self._count_rclpy_refusals)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.foxglove = live.attach(self)  # None unless foxglove_port is set
         self._start_recorder()
@@ -205,6 +237,14 @@ class WaterTankNode(Node):
         for spec in NODE_SPECS:
             self.declare_parameter(spec.name, _ros_value(spec, spec.default), _descriptor(spec))
         self.node_opts = {s.name: coerce(s, self.get_parameter(s.name).value) for s in NODE_SPECS}
+        for name in FRAME_PARAMS:
+            try:
+                check_frame(name, self.node_opts[name])
+            except ConfigError as exc:
+                default = NODE_SPEC_BY_NAME[name].default
+                self.get_logger().error(f'{exc}; using {default!r}')
+                self.node_opts[name] = default
+                self.set_parameters([Parameter(name, value=default)])
         self.cloud_fields = parse_cloud_fields(self.node_opts['cloud_fields'])
 
     def _config_from_parameters(self) -> Config:
@@ -214,6 +254,23 @@ class WaterTankNode(Node):
         except ConfigError as exc:
             self.get_logger().error(f'{exc}; falling back to the scene defaults')
             return make_config({'scene': values['scene']})
+
+    def _count_rclpy_refusals(self, params: list[Parameter]) -> list[Parameter]:
+        """Count (in rejected_parameter) and log what rclpy itself refuses before this node's
+        checks run: an undeclared name, or a value of another type for a parameter rclpy types
+        statically (use_sim_time). Returns the list unchanged."""
+        for p in params:
+            if not self.has_parameter(p.name):
+                self._reject('parameter', f'parameter refused: {p.name!r} is not a parameter of '
+                             f'this node (`water-tank scenes -v` lists them)')
+                continue
+            desc = self.describe_parameter(p.name)
+            current = self.get_parameter(p.name).type_
+            if (not desc.dynamic_typing and p.type_ != current
+                    and current != Parameter.Type.NOT_SET):
+                self._reject('parameter', f'parameter refused: {p.name}={p.value!r} is a '
+                             f'{p.type_.name.lower()}, expected a {current.name.lower()}')
+        return params
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         """Validate; queue what is valid for the next tick; refuse the rest with a reason."""
@@ -230,6 +287,8 @@ class WaterTankNode(Node):
                 else:
                     if p.name == 'cloud_fields':
                         parse_cloud_fields(value)
+                    if p.name in FRAME_PARAMS:
+                        check_frame(p.name, value)
                     if p.name == 'record':
                         self._check_record_path(value)
                     node_changes[p.name] = value
@@ -401,6 +460,8 @@ class WaterTankNode(Node):
                 self.sim.driver.set_target_pose(pos, q, self.sim.cfg.max_travel)
             except InputError as exc:
                 self._reject('pose_cmd', str(exc))
+                return False
+            return True
         self._enqueue('tank/pose_cmd', msg, apply)
 
     def _on_spawn(self, msg: Point) -> None:
@@ -431,6 +492,7 @@ class WaterTankNode(Node):
 
     def _report_spawn(self, result: Any) -> None:
         text = result.message()
+        self.rejected['spawn_speed_clamped'] += result.clamped_speed
         if result.dropped:
             self._reject('spawn_dropped', text)
         elif text:
@@ -442,6 +504,7 @@ class WaterTankNode(Node):
 
     def _srv_pause(self, request: Any, response: Any) -> Any:
         want = bool(request.data)
+        self._pause_wanted = want
         self._enqueue('pause', want, lambda: self._set_paused(want))
         response.success = True
         response.message = 'paused' if want else 'running'
@@ -453,7 +516,7 @@ class WaterTankNode(Node):
             self._step_requests = 0  # steps asked for while paused do not wait for the next pause
 
     def _srv_step(self, request: Any, response: Any) -> Any:
-        if not self.paused:
+        if not self._pause_wanted:
             self.rejected['step_not_paused'] += 1
             response.success = False
             response.message = 'step: the simulation is running; pause it first'
@@ -479,13 +542,43 @@ class WaterTankNode(Node):
             response.message += '; ' + plan.message().split('; ', 1)[1]
         return response
 
-    def _enqueue(self, topic: str, msg: Any, action: Callable[[], None]) -> None:
-        """Queue an input for the next tick: recorded as it takes effect, then applied."""
+    def _enqueue(self, topic: str, msg: Any, action: Callable[[], bool | None]) -> None:
+        """Queue an input for the next tick: recorded as it takes effect, then applied and
+        counted in `applied` (unless the action returns False: refused as it took effect)."""
         def apply() -> None:
             if self.recorder is not None:
                 self.recorder.record_input(topic, msg, self.sim)
-            action()
+            if action() is not False:
+                self.applied[topic.removeprefix('tank/')] += 1
         self._queue.append(apply)
+
+    def _drain(self) -> None:
+        """Take every input message and service request waiting in the middleware and run
+        their callbacks (which validate and queue), messages in the order they were received.
+
+        Why: the executor takes one message per subscription (and one request per service)
+        for each timer tick it also runs, so under a slow tick a burst would be applied one
+        message a tick, and requests beyond the service's depth would be lost.
+        """
+        taken = []
+        for sub in self._input_subs:
+            while True:
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, sub.raw)
+                if got is None:
+                    break
+                msg, info = got
+                taken.append((info.get('received_timestamp') or 0, len(taken), sub.callback, msg))
+        taken.sort(key=lambda t: (t[0], t[1]))
+        for _, _, callback, msg in taken:
+            callback(msg)
+        for srv in self._service_list:
+            while True:
+                with srv.handle:
+                    request, header = srv.handle.service_take_request(srv.srv_type.Request)
+                if header is None:
+                    break
+                srv.send_response(srv.callback(request, srv.srv_type.Response()), header)
 
     def sim_reset(self) -> None:
         """Back to t = 0 of the current scene."""
@@ -494,6 +587,7 @@ class WaterTankNode(Node):
 
     # ------------------------------------------------------------------ the tick
     def _tick(self) -> None:
+        self._drain()
         applied = bool(self._queue)
         while self._queue:
             self._queue.popleft()()
@@ -501,6 +595,7 @@ class WaterTankNode(Node):
         if not self.paused or self._step_requests > 0:
             if self.paused:
                 self._step_requests -= 1
+                self.applied['step'] += 1
             t0 = time.perf_counter()
             self.sim.measure_wrench = self.sink.wants('tank/wrench')
             self.sim.step()
@@ -536,29 +631,33 @@ class WaterTankNode(Node):
                             self._header(), stepped)
 
     def real_time_factor(self) -> float:
-        """Sim seconds per wall second over the last ~second of ticks."""
+        """Sim seconds per wall second over the last ~second of ticks; NaN (unknown) until two
+        ticks of the current run have been timed."""
         if len(self._tick_wall) < 2:
-            return 0.0
+            return math.nan
         (w0, s0), (w1, s1) = self._tick_wall[0], self._tick_wall[-1]
         while len(self._tick_wall) > 2 and w1 - self._tick_wall[0][0] > 1.0:
             self._tick_wall.popleft()
             w0, s0 = self._tick_wall[0]
-        return (s1 - s0) / (w1 - w0) if w1 > w0 else 0.0
+        return (s1 - s0) / (w1 - w0) if w1 > w0 else math.nan
 
     def _publish_status(self) -> None:
         rtf = self.real_time_factor()
         sim = self.sim
-        hint = None if self.paused else realtime.advice(sim, rtf)
+        known = math.isfinite(rtf)
+        hint = None if self.paused or not known else realtime.advice(sim, rtf)
         self.get_logger().info(f't={sim.time:.2f} s particles={sim.state.n} '
                                f'step={self._step_ms:.2f} ms substeps={sim.last_substeps} '
-                               f'rtf={rtf:.2f}{" (paused)" if self.paused else ""}'
+                               f'rtf={f"{rtf:.2f}" if known else "unknown"}'
+                               f'{" (paused)" if self.paused else ""}'
                                + (f'; {hint}' if hint else ''))
         if not self.sink.wants('diagnostics'):
             return
         extra = {'step_ms': self._step_ms, 'real_time_factor': rtf, 'paused': self.paused,
                  'realtime_advice': hint or '',
                  **{f'rejected_{k}': v for k, v in self.rejected.items()},
-                 'rejected_total': sum(self.rejected.values())}
+                 'rejected_total': sum(self.rejected.values()),
+                 **{f'applied_{k}': v for k, v in self.applied.items()}}
         record_error = self._record_error
         if self.recorder is not None:
             stats = self.recorder.stats()
@@ -573,7 +672,7 @@ class WaterTankNode(Node):
                 return Status('error', 'particles outside the tank')
             if record_error:
                 return Status('warn', f'not recording: {record_error}')
-            if rtf < 0.9 and not self.paused:
+            if known and rtf < 0.9 and not self.paused:
                 return Status('warn', f'slower than real time (rtf {rtf:.2f})'
                               + (f': {hint}' if hint else ''))
             return Status('ok', 'running' if not self.paused else 'paused')

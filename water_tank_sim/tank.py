@@ -389,10 +389,11 @@ class TankDriver:
             vel = clamp_norm(self.cmd_vel, max_linear)
         nxt = tank.position + vel * dt - self.home
         dist = float(np.linalg.norm(nxt))
-        if dist > limit:
+        if dist > limit and np.any(vel):  # a still tank parked on the bound stays put
             nxt *= max_travel / dist
             vel = (self.home + nxt - tank.position) / dt
-            status.travel_clamped = True
+            # a clamp of round-off (a tank moving along the bound) is not worth a warning
+            status.travel_clamped = dist > max_travel * (1.0 + 1e-9) + 1e-12
         tank.omega = omega
         tank.velocity = vel
         return status
