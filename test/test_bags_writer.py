@@ -169,3 +169,31 @@ def test_flush_makes_the_file_in_progress_recoverable(tmp_path):
     w.flush()
     assert scratch.stat().st_size > before + 10 * 20
     w.close()
+
+
+def test_messages_counted_are_those_that_reached_the_file(tmp_path, monkeypatch):
+    """The disk fills while a file is in progress and its end cannot be written: the writer's
+    count of messages on disk (stats.flushed, diagnostics record_messages) is at most what
+    `bag repair` recovers, and only flushes raise it."""
+    from water_tank_sim.bags.repair import repair
+
+    w = SplitWriter(tmp_path / 'bag', TOPICS)
+    bg = BackgroundWriter(w, bytes, threaded=False)
+    bg.flush_period = 3600.0  # flush only when asked
+    for i in range(10):
+        assert bg.put('/a', i * MS, string_cdr(f'm{i}'))
+    w.flush()
+    assert w.stats.flushed == 10
+    for i in range(10, 30):
+        assert bg.put('/a', i * MS, string_cdr(f'm{i}'))
+    assert w.stats.messages == 30 and w.stats.flushed == 10
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, 'No space left on device')
+    monkeypatch.setattr(McapWriter, 'write', full)
+    monkeypatch.setattr(McapWriter, 'close', full)
+    assert not bg.put('/a', 31 * MS, string_cdr('m31'))
+    assert bg.error is not None and '10 messages on disk' in bg.error
+    monkeypatch.undo()
+    report = repair(tmp_path / 'bag')
+    assert report.messages == w.stats.flushed == 10

@@ -236,7 +236,10 @@ class Recording:
         """Counters for diagnostics."""
         bg = self.bg
         st = bg.writer.stats
-        return {'recording': self.active, 'path': str(self.path), 'messages': st.messages,
+        # messages: what reached the file (flushed or in a completed file), what a crash
+        # keeps; buffered: written to the storage writer, not yet flushed.
+        return {'recording': self.active, 'path': str(self.path), 'messages': st.flushed,
+                'buffered': st.messages - st.flushed,
                 'bytes': st.bytes, 'files': len(st.files), 'queued': bg.queued,
                 'queued_max': bg.queued_max, 'dropped': bg.dropped,
                 'dropped_after_error': bg.dropped_after_error, 'error': bg.error or '',

@@ -136,9 +136,11 @@ class _Split:
 
 @dataclass
 class WriterStats:
-    """What a SplitWriter wrote so far."""
+    """What a SplitWriter wrote so far: ``messages`` handed to the storage writer, of which
+    ``flushed`` reached the file (a flush or a completed file): what survives a crash."""
 
     messages: int = 0
+    flushed: int = 0
     bytes: int = 0
     files: list[str] = field(default_factory=list)
 
@@ -244,6 +246,7 @@ class SplitWriter:
         self._parts.append(adopt_split(self.path, split.scratch))
         dump_metadata(self.path, merge_metadata(self._parts))
         self.stats.files.append(self._parts[-1]['relative_file_paths'][0])
+        self.stats.flushed = self.stats.messages
 
     def write(self, topic: str, timestamp: int, data: bytes | memoryview) -> None:
         """Write one serialised message, starting a new file first if this one is full.
@@ -295,6 +298,9 @@ class SplitWriter:
             storage.bio.flush()
         elif hasattr(storage, 'conn'):
             storage.conn.commit()
+        else:
+            return
+        self.stats.flushed = self.stats.messages
 
     def close(self) -> None:
         """Complete the file in progress and write the final metadata.yaml."""
@@ -447,7 +453,7 @@ class BackgroundWriter:
     def _fail(self, exc: BaseException) -> None:
         reason = _os_reason(exc) if isinstance(exc, OSError) else f'{type(exc).__name__}: {exc}'
         self.error = (f'writing {self.writer.path} failed ({reason}); recording stopped, '
-                      f'{self.writer.stats.messages} messages written')
+                      f'{self.writer.stats.flushed} messages on disk')
         try:
             self.writer.close()
         except Exception:  # noqa: BLE001 - e.g. still no space for the footer
