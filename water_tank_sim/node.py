@@ -35,6 +35,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 import msg_adapters as ma
 
 from . import live, realtime
+from .commands import pose_target
 from .config import SPEC_BY_NAME, SPECS, Config, ParamSpec, coerce, make_config
 from .errors import ConfigError, InputError
 from .node_params import NODE_SPECS, parse_cloud_fields
@@ -381,16 +382,10 @@ class WaterTankNode(Node):
                       lambda: self.sim.driver.set_cmd_vel(lin, ang, self.sim.time))
 
     def _on_pose_cmd(self, msg: PoseStamped) -> None:
-        world = self.node_opts['frame_id']
-        frame = getattr(getattr(msg, 'header', None), 'frame_id', None)
-        if frame != world:
-            self._reject('pose_cmd', f'tank/pose_cmd: header.frame_id {frame!r} is not the world '
-                         f'frame {world!r} (there is no tf here to transform it); ignored')
-            return
         try:
-            pos, q, normalised = ma.pose_from_msg(msg.pose, 'tank/pose_cmd')
-            self.sim.driver.check_pose(pos, self.cfg.max_travel)
-        except (ma.InputError, InputError) as exc:
+            pos, q, normalised = pose_target(msg, self.node_opts['frame_id'], self.sim.driver,
+                                             self.cfg.max_travel)
+        except InputError as exc:
             self._reject('pose_cmd', str(exc))
             return
         if normalised:

@@ -13,6 +13,7 @@ import msg_adapters as ma
 INPUT_TOPICS: dict[str, tuple[str, str]] = {
     'tank/orientation': ('geometry_msgs/msg/Quaternion', 'orientation'),
     'tank/cmd_vel': ('geometry_msgs/msg/Twist', 'cmd_vel'),
+    'tank/pose_cmd': ('geometry_msgs/msg/PoseStamped', 'pose_cmd'),
     'spawn': ('geometry_msgs/msg/Point', 'spawn'),
 }
 # The services offered to Foxglove clients: node name -> std_srvs type.
@@ -43,8 +44,50 @@ def _vec(types: ma.MessageTypes, obj: Any, what: str) -> Any:
     return types.Vector3(x=_num(obj, 'x', what), y=_num(obj, 'y', what), z=_num(obj, 'z', what))
 
 
+def _obj(obj: dict[str, Any], key: str, what: str) -> dict[str, Any]:
+    value = obj.get(key, {})
+    if not isinstance(value, dict):
+        text = f'{what}: JSON field {key!r} must be an object, got {value!r}; ignored'
+        raise DecodeError(text)
+    return value
+
+
+def _int(obj: dict[str, Any], key: str, what: str, lo: int, hi: int) -> int:
+    value = obj.get(key, 0)
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        text = f'{what}: JSON field {key!r} must be an integer in [{lo}, {hi}], got {value!r}'
+        raise DecodeError(text + '; ignored')
+    return value
+
+
+def _header(types: ma.MessageTypes, obj: dict[str, Any], what: str) -> Any:
+    """A Header from {"frame_id": .., "stamp": {"sec": .., "nanosec": ..}} (all optional; an
+    absent frame_id is '', which a frame check then refuses)."""
+    frame = obj.get('frame_id', '')
+    if not isinstance(frame, str):
+        text = f"{what}: JSON field 'frame_id' must be a string, got {frame!r}; ignored"
+        raise DecodeError(text)
+    stamp = _obj(obj, 'stamp', what)
+    nano = 'nsec' if 'nsec' in stamp and 'nanosec' not in stamp else 'nanosec'  # ROS 1 spelling
+    return types.Header(frame_id=frame, stamp=types.Time(
+        sec=_int(stamp, 'sec', what, -2**31, 2**31 - 1),
+        nanosec=_int(stamp, nano, what, 0, 999_999_999)))
+
+
+def _pose_stamped(types: ma.MessageTypes, obj: dict[str, Any], what: str) -> Any:
+    pose = _obj(obj, 'pose', what)
+    p, o = _obj(pose, 'position', what), _obj(pose, 'orientation', what)
+    position = types.Point(x=_num(p, 'x', what), y=_num(p, 'y', what), z=_num(p, 'z', what))
+    orientation = types.Quaternion(x=_num(o, 'x', what), y=_num(o, 'y', what),
+                                   z=_num(o, 'z', what), w=_num(o, 'w', what, 1.0))
+    return types.PoseStamped(header=_header(types, _obj(obj, 'header', what), what),
+                             pose=types.message_class('geometry_msgs/msg/Pose')(
+                                 position=position, orientation=orientation))
+
+
 def from_json(types: ma.MessageTypes, msgtype: str, data: bytes, what: str) -> Any:
-    """A Quaternion, Twist or Point from its JSON form ({"x": .., "y": .., ...}).
+    """A Quaternion, Twist, Point or PoseStamped from its JSON form ({"x": .., "y": .., ...};
+    a PoseStamped as {"header": {"frame_id": ..}, "pose": {"position": .., "orientation": ..}}).
 
     Raises:
         DecodeError: not JSON, or a field that is not a finite number.
@@ -60,6 +103,8 @@ def from_json(types: ma.MessageTypes, msgtype: str, data: bytes, what: str) -> A
     if msgtype == 'geometry_msgs/msg/Quaternion':
         return types.Quaternion(x=_num(obj, 'x', what), y=_num(obj, 'y', what),
                                 z=_num(obj, 'z', what), w=_num(obj, 'w', what, 1.0))
+    if msgtype == 'geometry_msgs/msg/PoseStamped':
+        return _pose_stamped(types, obj, what)
     if msgtype == 'geometry_msgs/msg/Point':
         return types.Point(x=_num(obj, 'x', what), y=_num(obj, 'y', what),
                            z=_num(obj, 'z', what))

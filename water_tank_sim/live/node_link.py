@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from geometry_msgs.msg import Point, Quaternion, Twist
+from geometry_msgs.msg import Point, PoseStamped, Quaternion, Twist
 from rclpy.parameter import Parameter as RosParameter
 from rclpy.serialization import deserialize_message, serialize_message
 from std_srvs.srv import Empty, SetBool, Trigger
@@ -24,7 +24,7 @@ from .inputs import INPUT_TOPICS, SERVICES, DecodeError, decode
 from .server import LiveServer, LiveService, LiveTopic
 
 ROS_CLASSES = {'geometry_msgs/msg/Quaternion': Quaternion, 'geometry_msgs/msg/Twist': Twist,
-               'geometry_msgs/msg/Point': Point}
+               'geometry_msgs/msg/PoseStamped': PoseStamped, 'geometry_msgs/msg/Point': Point}
 SRV_CLASSES = {'std_srvs/srv/Empty': Empty, 'std_srvs/srv/SetBool': SetBool,
                'std_srvs/srv/Trigger': Trigger}
 NODE_SPEC_BY_NAME = {s.name: s for s in NODE_SPECS}
@@ -37,7 +37,8 @@ class NodeLink:
     def __init__(self, node: Any) -> None:
         self.node = node
         self._callbacks = {'tank/orientation': node._on_orientation,
-                           'tank/cmd_vel': node._on_cmd_vel, 'spawn': node._on_spawn}
+                           'tank/cmd_vel': node._on_cmd_vel,
+                           'tank/pose_cmd': node._on_pose_cmd, 'spawn': node._on_spawn}
         self._services = {'reset': node._srv_reset, 'pause': node._srv_pause,
                           'step': node._srv_step, 'spawn_block': node._srv_spawn_block}
         outputs = [LiveTopic(t.key, node.resolve_topic_name(t.key), t.msgtype,

@@ -15,8 +15,9 @@ from typing import Any
 import msg_adapters as ma
 
 from ..bags.layout import OUTPUTS, TOPIC_BY_KEY, qualify
+from ..commands import pose_target
 from ..config import SPEC_BY_NAME, SPECS, Config, coerce
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from ..node_params import NODE_SPECS
 from ..publish import Status, TickPublisher
 from ..simulator import Simulator
@@ -87,11 +88,21 @@ class View:
             elif key == 'tank/cmd_vel':
                 lin, ang = ma.twist_from_msg(msg, key)
                 self._queue.append(lambda: sim.driver.set_cmd_vel(lin, ang, sim.time))
+            elif key == 'tank/pose_cmd':
+                pos, q, _ = pose_target(msg, self.opts['frame_id'], sim.driver,
+                                        sim.cfg.max_travel)
+                self._queue.append(lambda: self._set_pose(key, pos, q))
             else:
                 centre = ma.point_from_msg(msg, key)
                 self._queue.append(lambda: self._spawned(sim.spawn_block(centre)))
         except (DecodeError, ma.InputError) as exc:
             self.reject(key, str(exc))
+
+    def _set_pose(self, key: str, pos: Any, q: Any) -> None:
+        try:  # max_travel may have changed since the check
+            self.sim.driver.set_target_pose(pos, q, self.sim.cfg.max_travel)
+        except InputError as exc:
+            self.reject(key, f'{key}: {exc}')
 
     def _spawned(self, result: Any) -> None:
         text = result.message()
@@ -161,6 +172,7 @@ class View:
         if stepped:
             if self.paused:
                 self._step_requests -= 1
+            self.sim.measure_wrench = self.wants('tank/wrench')
             self.sim.step()
         if stepped or applied:
             self.publish(stepped)
