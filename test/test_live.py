@@ -320,11 +320,14 @@ def test_json_inputs_are_validated(payload, ok):
 
 def test_layout_publish_and_service_panels_name_inputs_and_services():
     """The Foxglove layout's Publish and Call Service panels use the node's inputs and
-    services (same names for foxglove_bridge and the built-in server)."""
+    services (same names for foxglove_bridge and the built-in server); what each Publish panel
+    sends decodes, and its pose command is one the default tank may take."""
     import json
     from pathlib import Path
 
-    from water_tank_sim.live.inputs import INPUT_TOPICS, SERVICES
+    from water_tank_sim.commands import pose_target
+    from water_tank_sim.live.inputs import INPUT_TOPICS, SERVICES, from_json
+    from water_tank_sim.simulator import Simulator
 
     layout = json.loads((Path(__file__).parents[1] / 'config' / 'water_tank.foxglove.json')
                         .read_text('utf8'))
@@ -332,10 +335,14 @@ def test_layout_publish_and_service_panels_name_inputs_and_services():
     pubs = [p for k, p in panels.items() if k.startswith('Publish!')]
     calls = [p for k, p in panels.items() if k.startswith('CallService!')]
     assert pubs and calls
+    sim = Simulator(scene='cube_drop')
     for p in pubs:
         key = p['topicName'].lstrip('/')
         assert p['datatype'] == INPUT_TOPICS[key][0]
-        json.loads(p['value'])
+        msg = from_json(ma.rosbags_types(), p['datatype'], p['value'].encode(), key)
+        if key == 'tank/pose_cmd':
+            pose_target(msg, 'world', sim.driver, sim.cfg.max_travel)
+    assert {p['topicName'] for p in pubs} >= {'/tank/orientation', '/tank/pose_cmd'}
     for c in calls:
         assert c['serviceName'].lstrip('/') in SERVICES
         json.loads(c['requestPayload'])

@@ -82,12 +82,24 @@ def foxglove() -> dict:
 
 
 def test_node_publishes_what_the_views_expect():
-    """The publisher table read from node.py has the five outputs."""
+    """The publisher table read from node.py has the outputs the views show."""
     assert PUBLISHERS['particles'] == ('sensor_msgs/msg/PointCloud2', 'qos_default')
     assert PUBLISHERS['tank/markers'] == ('visualization_msgs/msg/MarkerArray', 'qos_latched')
     assert PUBLISHERS['particles/markers'][0] == 'visualization_msgs/msg/Marker'
     assert PUBLISHERS['tank/pose'][0] == 'geometry_msgs/msg/PoseStamped'
     assert PUBLISHERS['diagnostics'][0] == 'diagnostic_msgs/msg/DiagnosticArray'
+    assert PUBLISHERS['tank/wrench'][0] == 'geometry_msgs/msg/WrenchStamped'
+    assert PUBLISHERS['tank/gauges'][0] == 'std_msgs/msg/Float64MultiArray'
+
+
+def test_layout_outputs_are_the_node_publishers():
+    """bags.layout.OUTPUTS (what the Foxglove servers advertise and the bags record) has the
+    type of the node's publisher of that name, for every output."""
+    from water_tank_sim.bags.layout import OUTPUTS
+
+    for t in OUTPUTS:
+        assert PUBLISHERS[t.key][0] == t.msgtype, t.key
+    assert {'tank/wrench', 'tank/gauges'} <= {t.key for t in OUTPUTS}
 
 
 def test_rviz_topics_types_and_qos_match_the_publishers(rviz):
@@ -132,8 +144,10 @@ def _path_steps(path: str) -> tuple[str, list[tuple[str, tuple[str, str] | None]
     return topic, steps
 
 
-def _walk_fields(msgtype: str, steps: list[tuple[str, tuple[str, str] | None]]) -> list[str]:
-    """Follow the steps through the message definitions; returns the filter values used.
+def _walk_fields(msgtype: str, steps: list[tuple[str, tuple[str, str] | None]],
+                 leaf: list[str] | None = None) -> list[str]:
+    """Follow the steps through the message definitions; returns the filter values used
+    (and appends the last field's type to `leaf`: a message type, or a primitive's name).
 
     Raises:
         AssertionError: a field that the type does not have.
@@ -141,6 +155,7 @@ def _walk_fields(msgtype: str, steps: list[tuple[str, tuple[str, str] | None]]) 
     store = ma.rosbags_types().typestore
     filters = []
     current: str | None = msgtype
+    kind, detail = None, None
     for name, filt in steps:
         assert current is not None, f'{name}: the path goes past a primitive field'
         fields = dict(store.fielddefs[current][1])
@@ -152,6 +167,8 @@ def _walk_fields(msgtype: str, steps: list[tuple[str, tuple[str, str] | None]]) 
         if filt is not None:
             assert current is not None and filt[0] in dict(store.fielddefs[current][1])
             filters.append(filt[1])
+    if leaf is not None:
+        leaf.append(current if current is not None else detail[0])
     return filters
 
 
@@ -189,15 +206,22 @@ def test_foxglove_3d_panel_and_plots_name_published_topics(foxglove):
     plots = {k: v for k, v in panels.items() if k.startswith('Plot!')}
     assert plots
     keys = diagnostics_keys()
-    plotted = set()
+    plotted, paths = set(), set()
     for config in plots.values():
         for p in config['paths']:
             topic, steps = _path_steps(p['value'])
             msgtype, _ = published(topic)
-            filters = _walk_fields(msgtype, steps)
-            assert filters and set(filters) <= keys, p['value']
-            plotted |= set(filters)
+            leaf: list[str] = []
+            filters = _walk_fields(msgtype, steps, leaf)
+            if topic == '/diagnostics':
+                assert filters and set(filters) <= keys, p['value']
+                plotted |= set(filters)
+            else:  # a number straight from a message field
+                assert not filters and leaf == ['float64'], (p['value'], leaf)
+                paths.add(p['value'])
     assert {'kinetic_energy', 'density_error_mean', 'step_ms', 'particles'} <= plotted
+    assert {f'/tank/wrench.wrench.force.{a}' for a in 'xyz'} <= paths
+    assert {f'/tank/gauges.data[{i}]' for i in range(3)} <= paths
     # every panel id used by the layout tree is configured
     ids = re.findall(r'"([A-Za-z0-9]+![\w-]+)"', json.dumps(foxglove['layout']))
     assert ids and set(ids) <= set(panels)
