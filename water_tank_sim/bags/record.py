@@ -398,8 +398,9 @@ class HeadlessRecorder(_Recorder):
         self._error_told = False
 
     def set_options(self, node_options: dict[str, Any]) -> None:
-        """Change node options (logged as an `options` event)."""
-        self.opts = dict(node_options)
+        """Change node options (logged as an `options` event); an option that
+        `node_options` lacks (a bag recorded before it existed) keeps its value."""
+        self.opts = {**self.opts, **node_options}
         self.fields = parse_cloud_fields(self.opts['cloud_fields'])
         self._rec.options(self.opts)
 
