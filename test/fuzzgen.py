@@ -8,7 +8,7 @@ import collections
 from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import Point, Quaternion, Twist, Vector3
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Twist, Vector3
 from hypothesis import strategies as st
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
@@ -41,6 +41,35 @@ def twists() -> st.SearchStrategy[Twist]:
 
 def points() -> st.SearchStrategy[Point]:
     return st.builds(Point, x=big_floats(), y=big_floats(), z=big_floats())
+
+
+# Frame ids of pose commands: the world frame (the only one accepted), near misses, text that
+# DDS carries oddly (it ends a string at a NUL) and a long one.
+FRAMES = ('world', 'world', 'world', '', 'map', 'tank', 'World', ' world', 'world ', '/world',
+          'world\x00', 'world\x00map', 'w\u00f6rld', 'x' * 10_000)
+
+
+def _near() -> st.SearchStrategy[float]:
+    """A coordinate near the tank's home [m]: the three within the fuzzed node's max_travel
+    0.05 m most of the time."""
+    return st.floats(-0.04, 0.04)
+
+
+@st.composite
+def pose_stampeds(draw: Any) -> PoseStamped:
+    """tank/pose_cmd messages: a plausible command (world frame, near home, a finite
+    quaternion of moderate size), the same with one part hostile (frame id from FRAMES or
+    any text, coordinates from big_floats, any quaternion, zero included), or all hostile."""
+    unit = st.floats(-1.0, 1.0)
+    kind = draw(st.sampled_from(('plausible', 'frame', 'position', 'orientation', 'hostile')))
+    bad_frame = st.one_of(st.sampled_from(FRAMES), st.text(max_size=12))
+    bad_q = st.one_of(quaternions(), st.just(Quaternion(x=0.0, y=0.0, z=0.0, w=0.0)))
+    frame = draw(bad_frame if kind in ('frame', 'hostile') else st.just('world'))
+    coord = big_floats() if kind in ('position', 'hostile') else _near()
+    position = Point(x=draw(coord), y=draw(coord), z=draw(coord))
+    q = draw(bad_q if kind in ('orientation', 'hostile') else st.builds(
+        Quaternion, x=unit, y=unit, z=unit, w=unit))
+    return PoseStamped(header=Header(frame_id=frame), pose=Pose(position=position, orientation=q))
 
 
 # PointField datatype -> numpy dtype (1..8); 0, 9 and 42 are invalid on purpose.

@@ -11,8 +11,9 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from fuzzgen import COUNTS, big_floats, clouds, param_values, points, quaternions, twists
-from geometry_msgs.msg import Point, Quaternion, Twist
+from fuzzgen import (COUNTS, big_floats, clouds, param_values, points, pose_stampeds,
+                     quaternions, twists)
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Twist
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -23,10 +24,12 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from conftest import diag_values
 from rosfixtures import NodeProcess, RosClient
 from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Header
 from std_srvs.srv import Empty, SetBool, Trigger
 
 import msg_adapters as ma
 from water_tank_sim.bags.resim import apply_input, resim
+from water_tank_sim.commands import pose_target
 from water_tank_sim.config import SPECS, coerce
 from water_tank_sim.errors import ConfigError, InputError
 from water_tank_sim.node_params import NODE_SPECS
@@ -120,6 +123,45 @@ def test_twists_direct(msg):
     sim.driver.reset()
     sim.tank.reset_pose()
     _tally('Twist', False)
+
+
+def _pose_sim() -> Simulator:
+    """A small cube_drop of its own for the pose commands (its tank moves, up to max_travel
+    0.5 m from home, which the other direct tests' shared tank must not)."""
+    sim = _SIM.get('pose')
+    if sim is None:
+        sim = _SIM['pose'] = Simulator(scene='cube_drop', block=(4.0, 4.0, 4.0),
+                                       max_particles=600, max_substeps=8)
+    return sim
+
+
+def _received(msg: PoseStamped) -> PoseStamped:
+    """The message as a DDS subscriber gets it: rosidl strings end at the first NUL."""
+    return PoseStamped(header=Header(stamp=msg.header.stamp,
+                                     frame_id=msg.header.frame_id.split('\x00', 1)[0]),
+                       pose=msg.pose)
+
+
+@fuzz(300)
+@given(pose_stampeds())
+@example(PoseStamped(header=Header(frame_id='world')))  # upright at home
+def test_pose_cmds_direct(msg):
+    """Any PoseStamped: refused (another frame, NaN, inf, a zero quaternion, beyond
+    max_travel) by the node's rule, or a target within max_travel that the tank moves to."""
+    sim = _pose_sim()
+    try:
+        pos, q, _ = pose_target(msg, 'world', sim.driver, sim.cfg.max_travel)
+    except REFUSED:
+        _tally('PoseStamped', True)
+        return
+    assert np.linalg.norm(pos - sim.driver.home) <= sim.cfg.max_travel
+    assert np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 1e-12
+    apply_input(sim, 'pose_cmd', msg)  # what resim does with the recorded message
+    assert np.array_equal(sim.driver.pose.position, pos)
+    sim.step()
+    _healthy(sim)
+    assert np.linalg.norm(sim.tank.position - sim.driver.home) <= sim.cfg.max_travel + 1e-12
+    _tally('PoseStamped', False)
 
 
 _vel_elems = big_floats(allow_nan=False)
@@ -262,7 +304,9 @@ def node(tmp_path_factory):
 def _expected_refusal(msg) -> str | None:
     """The rejected_* kind the node must count for this message, or None (accepted)."""
     try:
-        if isinstance(msg, Quaternion):
+        if isinstance(msg, PoseStamped):
+            pose_target(_received(msg), 'world', _sim().driver, NODE_PARAMS['max_travel'])
+        elif isinstance(msg, Quaternion):
             ma.quaternion_from_msg(msg)
         elif isinstance(msg, Twist):
             ma.twist_from_msg(msg)
@@ -274,17 +318,18 @@ def _expected_refusal(msg) -> str | None:
                        if k in ('x', 'y', 'z', 'vx', 'vy', 'vz')):
                 return 'spawn_cloud'
     except REFUSED:
-        return {Quaternion: 'orientation', Twist: 'cmd_vel', Point: 'spawn'}.get(
-            type(msg), 'spawn_cloud')
+        return {Quaternion: 'orientation', Twist: 'cmd_vel', Point: 'spawn',
+                PoseStamped: 'pose_cmd'}.get(type(msg), 'spawn_cloud')
     return None
 
 
 def test_node_takes_generated_messages_and_counts_every_refusal(node):
-    """Quaternion, Twist, Point and PointCloud2 inputs: every refusal counted by kind, the
-    node alive and publishing at (nearly) its rate throughout."""
+    """Quaternion, Twist, PoseStamped, Point and PointCloud2 inputs: every refusal counted by
+    kind, the node alive and publishing at (nearly) its rate throughout."""
     ros = node.ros
     pubs = {Quaternion: ros.publisher('tank/orientation', Quaternion, 100),
             Twist: ros.publisher('tank/cmd_vel', Twist, 100),
+            PoseStamped: ros.publisher('tank/pose_cmd', PoseStamped, 100),
             Point: ros.publisher('spawn', Point, 100),
             PointCloud2: ros.publisher('spawn_cloud', PointCloud2, 100)}
     ros.wait_for(lambda: all(p.get_subscription_count() for p in pubs.values()), 20,
@@ -303,9 +348,12 @@ def test_node_takes_generated_messages_and_counts_every_refusal(node):
     before = node.rejected()
     expected: dict[str, int] = {}
 
-    @fuzz(150)
-    @given(st.one_of(quaternions(), twists(), points(), clouds()))
+    @fuzz(180)
+    @given(st.one_of(quaternions(), twists(), pose_stampeds(), points(), clouds()))
     @example(Quaternion(x=0.0, y=0.0, z=0.0, w=1e160))
+    @example(PoseStamped(header=Header(frame_id='')))  # no frame: refused
+    @example(PoseStamped(header=Header(frame_id='world'), pose=Pose(position=Point(x=1e300))))
+    @example(PoseStamped(header=Header(frame_id='world\x00map')))  # DDS delivers 'world'
     def send(msg):
         kind = _expected_refusal(msg)
         if kind:
