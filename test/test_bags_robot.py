@@ -53,7 +53,7 @@ def bag(tmp_path_factory):
     ros = RosClient(domain)
     try:
         poses = ros.subscribe('tank/pose', PoseStamped)
-        ros.wait_for(lambda: len(poses) > 10, 60, 'poses')
+        ros.wait_for(lambda: len(poses) > 10, 180, 'poses')  # a cold kernel cache compiles
         pub = ros.publisher('tank/pose_cmd', PoseStamped)
         ros.wait_for(lambda: pub.get_subscription_count() > 0, 20, 'the pose_cmd subscription')
         pub.publish(pose_msg([math.nan, 0.0, 0.0]))

@@ -157,7 +157,7 @@ def test_view_robot_loop(tmp_path):
         gauges = fox.subscribe('/tank/gauges')
         diags = fox.subscribe('/diagnostics')
         poses = fox.subscribe('/tank/pose')
-        end = time.monotonic() + 30
+        end = time.monotonic() + 120  # the wrench meter's kernels may compile now
         while not (len(wrench) > 2 and gauges and diags and poses):
             assert time.monotonic() < end, 'no wrench, gauges, diagnostics or poses'
             tick()
