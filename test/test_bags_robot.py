@@ -53,7 +53,7 @@ def bag(tmp_path_factory):
     ros = RosClient(domain)
     try:
         poses = ros.subscribe('tank/pose', PoseStamped)
-        ros.wait_for(lambda: len(poses) > 10, 180, 'poses')  # a cold kernel cache compiles
+        ros.wait_for(lambda: len(poses) > 10, 300, 'poses')  # a cold kernel cache compiles
         pub = ros.publisher('tank/pose_cmd', PoseStamped)
         ros.wait_for(lambda: pub.get_subscription_count() > 0, 20, 'the pose_cmd subscription')
         pub.publish(pose_msg([math.nan, 0.0, 0.0]))
@@ -79,14 +79,18 @@ def _messages(path, topic: str) -> list[tuple[int, object]]:
 
 
 def test_the_bag_holds_the_pose_commands_wrench_and_gauges(bag):
-    """Both accepted pose commands, a wrench (tank frame) and gauges for every cloud."""
+    """Both accepted pose commands, and a wrench (tank frame) and gauges with every cloud."""
     info = bag_info(bag)
     topics = {t['name']: t for t in info['topics']}
     for name, msgtype in NEW.items():
         assert topics[name]['type'] == msgtype, name
     assert info['events']['pose_cmd'] == 2 and topics['/tank/pose_cmd']['count'] == 2
-    clouds = topics['/particles']['count']
-    assert topics['/tank/wrench']['count'] == topics['/tank/gauges']['count'] == clouds > 60
+    times = {t: [s for s, _ in _messages(bag, t)] for t in ('/particles', '/tank/wrench',
+                                                           '/tank/gauges')}
+    clouds, wrenches, gauges = (set(times[t]) for t in times)
+    assert len(clouds) > 60 and gauges <= wrenches <= clouds
+    # Every tick but the last, which Ctrl-C may cut between its messages.
+    assert clouds - gauges <= {max(clouds)}, sorted(clouds - gauges)
     cmds = [m.pose.position for _, m in _messages(bag, '/tank/pose_cmd')]
     assert [(p.x, p.y) for p in cmds] == [(0.2, 0.0), (-0.1, 0.1)]
     _, w = _messages(bag, '/tank/wrench')[0]

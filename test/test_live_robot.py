@@ -105,8 +105,8 @@ def test_node_robot_loop_over_foxglove(start_node):
     gauges = fox.subscribe('/tank/gauges')
     diags = fox.subscribe('/diagnostics')
     poses = fox.subscribe('/tank/pose')
-    fox.wait(lambda: len(wrench) > 5 and len(gauges) > 5 and diags and poses, 120,
-             'wrench, gauges, diagnostics and poses')
+    fox.wait(lambda: len(wrench) > 5 and len(gauges) > 5 and diags and poses, 300,
+             'wrench, gauges, diagnostics and poses')  # a cold kernel cache compiles first
     check_still_water(wrench, gauges)
 
     cdr = fox.advertise('/tank/pose_cmd', POSE)
@@ -157,7 +157,7 @@ def test_view_robot_loop(tmp_path):
         gauges = fox.subscribe('/tank/gauges')
         diags = fox.subscribe('/diagnostics')
         poses = fox.subscribe('/tank/pose')
-        end = time.monotonic() + 120  # the wrench meter's kernels may compile now
+        end = time.monotonic() + 300  # the wrench meter's kernels may compile now
         while not (len(wrench) > 2 and gauges and diags and poses):
             assert time.monotonic() < end, 'no wrench, gauges, diagnostics or poses'
             tick()
