@@ -450,7 +450,7 @@ class WaterTankNode(Node):
         if normalised:
             self._warn('normalised', 'tank/pose_cmd: quaternion was not unit; normalised')
 
-        def apply() -> None:
+        def apply() -> bool:
             try:  # max_travel may have changed since the check
                 self.sim.driver.set_target_pose(pos, q, self.sim.cfg.max_travel)
             except InputError as exc:
