@@ -194,6 +194,10 @@ def test_hostile_clients_leave_the_node_up_and_at_rate(start_node, ros):
 
     ros.wait_for(lambda: diags and int(_diag_value(diags[-1], 'rejected_orientation')) >= 2,
                  20, 'the malformed and the huge orientation counted as rejected')
+    # the advertisement of /foo and the publish on it (the SDK drops a message on a channel id
+    # no client advertised, channel 99, before the server sees it); the 8 MiB message
+    assert int(_diag_value(diags[-1], 'foxglove_unknown_topic')) >= 2
+    assert int(_diag_value(diags[-1], 'foxglove_oversize')) >= 1
     late = FoxClient(port)
     late.subscribe('/tank/markers')  # latched: a late subscriber still gets the tank
     late.wait(lambda: late.messages[1], 20, 'the latched tank markers')

@@ -653,6 +653,8 @@ class WaterTankNode(Node):
                  **{f'rejected_{k}': v for k, v in self.rejected.items()},
                  'rejected_total': sum(self.rejected.values()),
                  **{f'applied_{k}': v for k, v in self.applied.items()}}
+        if self.foxglove is not None:  # client messages refused before decoding, and the rest
+            extra.update({f'foxglove_{k}': v for k, v in self.foxglove.server.stats().items()})
         record_error = self._record_error
         if self.recorder is not None:
             stats = self.recorder.stats()
