@@ -312,3 +312,37 @@ def mode_sloshing(model: str = 'pbf', radius: float = 0.025, amplitude: float = 
             'damping_ratio': fit['damping_ratio'], 'amplitude_m': fit['amplitude'],
             'depth_m': depth, 'fit_quality': fit['fit_quality'], 'particles': int(sim.state.n),
             'wall_s': rec['wall_s'], 'sim_s': float(rec['t'][-1]), 'steps': rec['steps']}
+
+
+def first_mode_gauges(length: float) -> tuple[float, ...]:
+    """Wave gauge points for first_mode_amplitude, as the `gauges` parameter takes them (flat
+    x1, y1, ... [m, tank frame], y = 0): the -x and +x walls, then x = -L/4 and +L/4."""
+    half = 0.5 * length
+    return (-half, 0.0, half, 0.0, -0.5 * half, 0.0, 0.5 * half, 0.0)
+
+
+def first_mode_amplitude(heights: np.ndarray) -> np.ndarray:
+    """The first mode's surface amplitude [m] from the heights at first_mode_gauges' points.
+
+    With the surface eta = sum_n A_n sin(n pi x / L) over the odd (antisymmetric) modes, the
+    wall difference holds 2 (A1 - A3 + A5 - ...) and the quarter-point difference
+    sqrt(2) (A1 + A3 - A5 - ...): their sum with weights 1 and sqrt(2) is 4 A1 with no third
+    or fifth mode (the seventh passes as -A7). The symmetric modes cancel in both.
+
+    Args:
+        heights (..., 4) [m]: the gauges at the -x wall, +x wall, -L/4, +L/4.
+    """
+    h = np.asarray(heights, dtype=np.float64)
+    return ((h[..., 1] - h[..., 0]) + math.sqrt(2.0) * (h[..., 3] - h[..., 2])) / 4.0
+
+
+def pulse_ticks(length: float, depth: float, gravity: float, rate_hz: float) -> int:
+    """Ticks of a tank velocity pulse along x that rings the first mode and hardly the third:
+    half the first mode's period.
+
+    Why: the pulse's start and stop are opposite kicks of the tank's acceleration; half a
+    first-mode period apart they add up in the first mode, and about one third-mode period
+    apart (linear theory: 0.70 and 0.66 s for the 1 m cube, 0.25 m deep) they cancel in the
+    third, which the wall gauges see as much as the first.
+    """
+    return max(1, int(round(0.5 * first_mode_period(length, depth, gravity) * rate_hz)))
