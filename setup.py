@@ -32,6 +32,8 @@ setup(
             f'{PACKAGE} = {PACKAGE}.node:main',
             f'water-tank-sim = {PACKAGE}.node:main',
             f'water-tank = {PACKAGE}.cli:main',
+            # an example closed loop on the node's topics (tank/gauges in, tank/cmd_vel out)
+            f'slosh_damper = {PACKAGE}.slosh_damper:main',
         ],
     },
 )

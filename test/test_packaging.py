@@ -37,7 +37,8 @@ def test_colcon_build_installs_executables(tmp_path):
     subprocess.run([str(COLCON), 'build'], cwd=tmp_path, check=True, capture_output=True,
                    timeout=300)
     lib = tmp_path / 'install' / 'water_tank_sim' / 'lib' / 'water_tank_sim'
-    assert {'water_tank_sim', 'water-tank-sim', 'water-tank'} <= {p.name for p in lib.iterdir()}
+    assert {'water_tank_sim', 'water-tank-sim', 'water-tank', 'slosh_damper'} <= {
+        p.name for p in lib.iterdir()}
     share = tmp_path / 'install' / 'water_tank_sim' / 'share'
     assert (share / 'ament_index' / 'resource_index' / 'packages' / 'water_tank_sim').exists()
     assert (share / 'water_tank_sim' / 'package.xml').exists()
