@@ -27,7 +27,9 @@ touches the mode: a phase lead of atan(1 / (omega washout)), 3 deg at 4 s.
 Frames and units. The gauges are heights above the tank floor at points of the tank frame;
 the command is a velocity along the tank's ``axis`` turned into the world frame with the latest
 ``tank/pose`` (identity until one arrives), as ``tank/cmd_vel`` wants it; angular velocity is
-always zero, so the scene's own tilt commands still apply. SI units throughout (m, s).
+always zero, so the scene's own tilt commands still apply. The washout runs on the node's
+clock: wall time, or sim time with use_sim_time:=true (and the simulator's
+publish_clock:=true). SI units throughout (m, s).
 
 Topics: sub ``tank/gauges`` (std_msgs/Float64MultiArray), ``tank/pose``
 (geometry_msgs/PoseStamped); pub ``tank/cmd_vel`` (geometry_msgs/Twist), one per gauges
