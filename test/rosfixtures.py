@@ -36,11 +36,13 @@ def _param_text(value: Any) -> str:
 
 
 class NodeProcess:
-    """The water_tank_sim node as a separate process (`python -m water_tank_sim.node`)."""
+    """A node as a separate process: `python -m <module> --ros-args ...` (by default the
+    water_tank_sim node)."""
 
     def __init__(self, domain: int, params: dict[str, Any], namespace: str | None = None,
-                 extra: tuple[str, ...] = (), log_path: Path | None = None) -> None:
-        args = [sys.executable, '-m', 'water_tank_sim.node', '--ros-args']
+                 extra: tuple[str, ...] = (), log_path: Path | None = None,
+                 module: str = 'water_tank_sim.node') -> None:
+        args = [sys.executable, '-m', module, '--ros-args']
         for k, v in params.items():
             args += ['-p', f'{k}:={_param_text(v)}']
         if namespace:
