@@ -7,8 +7,11 @@
 # sloshing.first_mode_gauges(1 m) (the walls first: the damper's default gauges 0 and 1).
 # Excitation 'pulse' (default): the scene's tilt is off and the tank moves along x at --speed
 # for sloshing.pulse_ticks (half a first-mode period), which rings the first mode and hardly
-# the third; the fit starts at the tick after the pulse. Excitation 'tilt': the scene's own
-# tilt-and-level pulse, the damper on from t = 0 and the fit from the level instant
+# the third; the fit starts at the tick after the pulse. Excitation 'move' (RECIPE's): the
+# tilt is off and one tank/pose_cmd moves the tank MOVE_DISTANCE along x at max_linear_accel
+# MOVE_ACCEL, a bang-bang move of one first-mode period (its two halves each last about one
+# third-mode period); the fit starts when the tank is there. Excitation 'tilt': the scene's
+# own tilt-and-level pulse, the damper on from t = 0 and the fit from the level instant
 # (sloshing.analyse's start). The damper's command answers the gauges of the tick before
 # (--delay 1), as the node and the damper over DDS do at best.
 # Measures, each fitted by sloshing.fit_damped_cosine over --duration s: `first_mode` the
@@ -21,7 +24,7 @@
 # difference's standard deviation over the first and the last second of the fit window.
 #
 # Usage: .venv/bin/python -m benchmarks.slosh_damper [--gain 0 1] [--delay 1] [--washout 4]
-#            [--excite pulse|tilt] [--duration 4.5] [--speed 0.07] [--json]
+#            [--excite pulse|move|tilt] [--duration 4.5] [--speed 0.07] [--json]
 
 from __future__ import annotations
 
@@ -40,6 +43,7 @@ from water_tank_sim.slosh_damper import ModeDamper
 
 TANK_LENGTH = 1.0  # [m] the slosh scene's cube
 PULSE_SPEED = 0.07  # [m/s] a first-mode amplitude of ~2.6 cm (10 % of the depth)
+MOVE_DISTANCE, MOVE_ACCEL = 0.08, 0.16  # [m], [m/s^2]: 2 sqrt(d / a) = 1.41 s, ~2.6 cm too
 
 
 def ring_down(gain: float, delay: int = 1, washout: float = 4.0, duration: float = 4.5,
@@ -50,7 +54,8 @@ def ring_down(gain: float, delay: int = 1, washout: float = 4.0, duration: float
     Args:
         gain, washout [s], max_speed [m/s]: the damper's parameters (ModeDamper).
         delay: ticks between the gauges and the command that answers them (>= 1).
-        duration: the fit window [s of sim time]; excite: 'pulse' or 'tilt' (module header);
+        duration: the fit window [s of sim time]; excite: 'pulse', 'move' or 'tilt' (module
+            header);
         speed: the pulse's tank speed [m/s].
 
     Returns:
@@ -59,33 +64,37 @@ def ring_down(gain: float, delay: int = 1, washout: float = 4.0, duration: float
     """
     values: dict[str, Any] = {'scene': 'slosh',
                               'gauges': list(sloshing.first_mode_gauges(TANK_LENGTH))}
-    if excite == 'pulse':
+    if excite != 'tilt':
         values['tilt_time'] = 3600.0
+    if excite == 'move':
+        values['max_linear_accel'] = MOVE_ACCEL
     sim = Simulator(make_config(values))
     cfg = sim.cfg
     depth = sloshing.water_depth(sim)
     omega = sloshing.first_mode_omega(TANK_LENGTH, depth, cfg.gravity)
-    if excite == 'pulse':
-        pulse = sloshing.pulse_ticks(TANK_LENGTH, depth, cfg.gravity, cfg.rate_hz)
-        start = pulse
-    else:
-        pulse = 0
-        start = int(round((cfg.tilt_time + sloshing.SLOSH_HOLD + sloshing.SETTLE_AFTER_LEVEL)
-                          * cfg.rate_hz))
-    ticks = start + int(round(duration * cfg.rate_hz))
+    pulse = sloshing.pulse_ticks(TANK_LENGTH, depth, cfg.gravity, cfg.rate_hz)
+    if excite == 'move':
+        sim.driver.set_target_pose(np.array([MOVE_DISTANCE, 0.0, 0.0]),
+                                   np.array([0.0, 0.0, 0.0, 1.0]), cfg.max_travel)
+    start = None if excite != 'tilt' else int(round(
+        (cfg.tilt_time + sloshing.SLOSH_HOLD + sloshing.SETTLE_AFTER_LEVEL) * cfg.rate_hz))
+    window = int(round(duration * cfg.rate_hz))
     law = ModeDamper(gain, max_speed, washout)
     queue = [0.0] * (delay - 1)
     rec = {'t': [], 'first_mode': [], 'walls': [], 'com': [], 'x': []}
     zero = np.zeros(3)
-    for k in range(ticks):
-        if k < pulse:
-            sim.driver.set_cmd_vel(np.array([speed, 0.0, 0.0]), zero, sim.time)
-        elif k == pulse and pulse:
-            sim.driver.set_cmd_vel(zero, zero, sim.time)
+    k = 0
+    while start is None or k < start + window:
+        if start is None:  # exciting
+            if excite == 'pulse' and k < pulse:
+                sim.driver.set_cmd_vel(np.array([speed, 0.0, 0.0]), zero, sim.time)
+            elif excite == 'pulse' or sim.driver.pose is None:
+                sim.driver.set_cmd_vel(zero, zero, sim.time)
+                start = k
         sim.step()
         h = sim.gauge_heights()
         q = float(h[1] - h[0])
-        if gain > 0.0 and k >= pulse:
+        if gain > 0.0 and start is not None:
             queue.append(law.command(q, 1.0 / cfg.rate_hz))
             sim.driver.set_cmd_vel(np.array([queue.pop(0), 0.0, 0.0]), zero, sim.time)
         rec['t'].append(sim.time)
@@ -93,12 +102,13 @@ def ring_down(gain: float, delay: int = 1, washout: float = 4.0, duration: float
         rec['walls'].append(q)
         rec['com'].append(float(tank_com(sim)[0]))
         rec['x'].append(float(np.linalg.norm(sim.tank.position - sim.driver.home)))
+        k += 1
     t = np.array(rec['t'][start:])
     out: dict[str, Any] = {'gain': gain, 'excite': excite, 'delay': delay,
                            'washout': washout}
     for key in ('first_mode', 'walls', 'com'):
         fit = sloshing.fit_damped_cosine(t, np.array(rec[key][start:]), omega)
-        out[key] = {k: fit[k] for k in ('damping_ratio', 'period_s', 'amplitude',
+        out[key] = {m: fit[m] for m in ('damping_ratio', 'period_s', 'amplitude',
                                         'fit_quality')}
     walls = np.array(rec['walls'][start:])
     per_s = int(round(cfg.rate_hz))
@@ -114,7 +124,7 @@ def main(argv: list[str] | None = None) -> None:
                     help='damper gains K [1/s] (0: no damper)')
     ap.add_argument('--delay', type=int, default=1, help='command delay [ticks], >= 1')
     ap.add_argument('--washout', type=float, default=4.0, help="damper's washout [s]")
-    ap.add_argument('--excite', choices=('pulse', 'tilt'), default='pulse')
+    ap.add_argument('--excite', choices=('pulse', 'move', 'tilt'), default='pulse')
     ap.add_argument('--duration', type=float, default=4.5, help='fit window [s]')
     ap.add_argument('--speed', type=float, default=PULSE_SPEED, help='pulse speed [m/s]')
     ap.add_argument('--json', action='store_true', help='one JSON object per run')
