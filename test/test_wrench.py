@@ -229,3 +229,21 @@ def test_ball_pile_weighs_mg(sleep: bool) -> None:
     assert np.linalg.norm(f - [0.0, 0.0, -mg]) < 0.005 * mg
     expect = np.cross(com_tank(sim), f)
     assert np.linalg.norm(tau - expect) < 0.01 * np.linalg.norm(expect) + 1e-6 * mg
+
+
+def test_wall_gauges_read_no_low_after_sloshing() -> None:
+    """After the slosh scene's tilt and level, flip's particles pack a few per cent looser in
+    the layers next to the walls; the gauges read the surface, not the volume: over 10-12 s
+    the mean of the two wall gauges is the mean of gauges inside within 1 cm (the
+    antisymmetric modes cancel in both means)."""
+    xs = (-0.5, -0.25, 0.25, 0.5)
+    sim = make({'scene': 'slosh', 'gauges': [v for x in xs for v in (x, 0.0)]})
+    sim.measure_wrench = False
+    heights = []
+    for _ in range(12 * 60):
+        sim.step()
+        if sim.time > 10.0:
+            heights.append(sim.gauge_heights())
+    h = np.mean(heights, axis=0)
+    assert abs((h[0] + h[3]) / 2.0 - (h[1] + h[2]) / 2.0) < 0.01
+    assert abs((h[1] + h[2]) / 2.0 - water_depth(sim)) < 0.01

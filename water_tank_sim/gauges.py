@@ -1,16 +1,19 @@
 """Wave gauges: the free-surface height above the tank floor at points of the floor."""
 
-# Method. The height of the water column over a floor point g is the water's volume per unit
-# floor area there: eta(g) = sum_i V_i W(|p_i - g|), V_i = m_i / rho0 and p_i the particle's
-# position projected on the floor (tank x, y), with W a normalised 2D kernel of radius R,
-#     W(r) = 4 / (pi R^2) (1 - r^2 / R^2)^3          (integral over the plane: 1).
-# Still water of depth d then reads d wherever the kernel sees water, and a wave reads its
-# surface smoothed over R (a mode cos(k x) loses k^2 R^2 / 20 of its amplitude: 0.3 % for the
-# first mode of a 1 m tank with R = 7.5 cm). The walls are mirrors: a gauge within R of a wall
-# also sums the particles' images behind it (x -> 2 x_wall - x), which is what the flat
-# surface and the wall's zero normal velocity make of the column there, so a gauge on the
-# wall reads the height at the wall. A volume measure counts spray above the column too; it
-# has no threshold to tune and no grid.
+# Method. Around each floor point g the particles are weighed by a normalised 2D kernel of
+# radius R over their tank x, y,
+#     W(r) = 4 / (pi R^2) (1 - r^2 / R^2)^3          (integral over the plane: 1),
+# and each spreads its volume V = m / rho0 evenly over its own height [z - r, z + r]. Summed
+# in slabs of dz along tank z this gives the column's filled fraction phi(z): 1 in water at
+# rest density, 0 in air. The free surface is where phi falls through half of the column's
+# own bulk value (the median of phi over the lower half of the water), searched from the top:
+# a still lattice of depth d reads d (the top layer's centre plus r), a column whose particles
+# pack a few per cent looser than rest (flip's layers next to a wall) still reads its surface,
+# and spray above it (a drop or two in the kernel: phi of a few per cent) is not surface.
+# The walls are mirrors: a gauge within R of a wall also sums the particles' images behind it
+# (x -> 2 x_wall - x), so a gauge on a wall reads the height at the wall. The kernel smooths
+# the surface over R (a mode cos(k x) loses k^2 R^2 / 20 of its amplitude: 0.3 % for the
+# first mode of a 1 m tank with R = 7.5 cm).
 #
 # Sums run over fixed blocks of rows, added in block order: the same bits for any thread count.
 
@@ -23,56 +26,90 @@ import numpy as np
 
 BLOCK = 4096
 KERNEL_SPACINGS = 3.0  # kernel radius R in particle spacings
+SLAB_SPACINGS = 0.0625  # slab height dz in particle spacings
 
 
 @nb.njit(cache=True, parallel=True, error_model='numpy')
-def column_heights(pos, inv_mass, n, pose, points, half, reach, rho0, out):
-    """Water height over each floor point: sum of particle volumes under a 2D kernel.
+def column_profiles(pos, inv_mass, radius, n, pose, points, box, rho0, out):
+    """The filled fraction of the water column over each floor point, in slabs along tank z.
 
     Args:
-        pos (cap, 3) [m, world], inv_mass (cap,) [1/kg]: the particles.
+        pos (cap, 3) [m, world], inv_mass (cap,) [1/kg], radius (cap,) [m]: the particles.
         pose (4, 3): rows 0-2 the rotation tank -> world, row 3 the tank centre [m, world].
         points (G, 2) [m, tank frame]: the gauges' floor points (x, y).
-        half (2,) [m]: the box's half sizes along tank x and y (the mirror walls).
-        reach [m]: the kernel radius R; rho0 [kg/m^3]: the rest density (V = m / rho0).
-        out (G,) [m]: the heights.
+        box (5,): half sizes along tank x and y (the mirror walls) [m], the floor's tank z
+            [m], the slab height dz [m] and the kernel radius R [m].
+        rho0 [kg/m^3]: the rest density (V = m / rho0).
+        out (G, S): filled fraction of each slab (slab s spans floor + [s dz, (s + 1) dz]).
     """
-    g = points.shape[0]
+    g, slabs = out.shape
     nblk = (n + BLOCK - 1) // BLOCK
-    part = np.zeros((nblk, g))
+    part = np.zeros((nblk, g, slabs))
+    hx, hy, floor, dz, reach = box[0], box[1], box[2], box[3], box[4]
     r2 = reach * reach
     norm = 4.0 / (math.pi * r2 * rho0)
     cx, cy, cz = pose[3, 0], pose[3, 1], pose[3, 2]
     for b in nb.prange(nblk):
-        acc = np.zeros(g)
+        acc = np.zeros((g, slabs))
         for i in range(b * BLOCK, min(n, (b + 1) * BLOCK)):
-            dx, dy, dz = pos[i, 0] - cx, pos[i, 1] - cy, pos[i, 2] - cz
+            dx, dy, dzw = pos[i, 0] - cx, pos[i, 1] - cy, pos[i, 2] - cz
             # tank frame: p = R^T (x - c)
-            px = pose[0, 0] * dx + pose[1, 0] * dy + pose[2, 0] * dz
-            py = pose[0, 1] * dx + pose[1, 1] * dy + pose[2, 1] * dz
-            m = 1.0 / inv_mass[i]
+            px = pose[0, 0] * dx + pose[1, 0] * dy + pose[2, 0] * dzw
+            py = pose[0, 1] * dx + pose[1, 1] * dy + pose[2, 1] * dzw
+            pz = pose[0, 2] * dx + pose[1, 2] * dy + pose[2, 2] * dzw
+            rad = radius[i]
+            # the particle's volume per unit height over [pz - r, pz + r], per unit area
+            vol = norm / inv_mass[i] / (2.0 * rad * dz)
+            lo = pz - rad - floor
+            hi = pz + rad - floor
+            s0 = max(int(math.floor(lo / dz)), 0)
+            s1 = min(int(math.floor(hi / dz)), slabs - 1)
             for k in range(g):
+                w = 0.0
                 for ix in range(3):
                     # the particle, then its images behind the -x and +x walls
-                    qx = px if ix == 0 else (-2.0 * half[0] - px if ix == 1
-                                             else 2.0 * half[0] - px)
+                    qx = px if ix == 0 else (-2.0 * hx - px if ix == 1 else 2.0 * hx - px)
                     ex = qx - points[k, 0]
                     if ex * ex >= r2:
                         continue
                     for iy in range(3):
-                        qy = py if iy == 0 else (-2.0 * half[1] - py if iy == 1
-                                                 else 2.0 * half[1] - py)
+                        qy = py if iy == 0 else (-2.0 * hy - py if iy == 1 else 2.0 * hy - py)
                         ey = qy - points[k, 1]
                         d2 = ex * ex + ey * ey
                         if d2 < r2:
-                            w = 1.0 - d2 / r2
-                            acc[k] += m * w * w * w
+                            q = 1.0 - d2 / r2
+                            w += q * q * q
+                if w == 0.0:
+                    continue
+                for s in range(s0, s1 + 1):
+                    top = min(hi, (s + 1) * dz)
+                    bottom = max(lo, s * dz)
+                    if top > bottom:
+                        acc[k, s] += w * vol * (top - bottom)
         part[b] = acc
-    for k in range(g):
-        out[k] = 0.0
+    out[:, :] = 0.0
     for b in range(nblk):
-        for k in range(g):
-            out[k] += part[b, k] * norm
+        out += part[b]
+
+
+def surface_height(phi: np.ndarray, dz: float) -> float:
+    """Height [m] above the floor where a column's filled fraction ``phi`` (slabs of dz from the
+    floor) falls through half of its bulk value, searched from the top (module header); 0 for
+    an empty column."""
+    volume = float(phi.sum()) * dz
+    if volume <= 0.0:
+        return 0.0
+    lower = phi[:max(int(0.5 * volume / dz), 1)]
+    half = 0.5 * float(np.median(lower))
+    above = np.flatnonzero(phi >= half)
+    if half <= 0.0 or len(above) == 0:
+        return volume
+    s = int(above[-1])
+    if s + 1 >= len(phi):
+        return (s + 1) * dz
+    # between the centres of the last slab at or above half and the one above it
+    a, b = float(phi[s]), float(phi[s + 1])
+    return (s + 0.5 + (a - half) / (a - b)) * dz
 
 
 def gauge_points(flat: tuple[float, ...]) -> np.ndarray:
@@ -101,10 +138,16 @@ def heights(sim) -> np.ndarray:
     pose[:3] = tk.rotation()
     pose[3] = tk.position
     size = np.asarray(sim.cfg.tank_size, dtype=np.float64)
-    column_heights(st.pos, st.inv_mass, st.n, pose, pts, size[:2] / 2.0,
-                   KERNEL_SPACINGS * fluid.spacing, fluid.rho0, out)
+    dz = SLAB_SPACINGS * fluid.spacing
+    slabs = int(math.ceil(size[2] / dz)) + 1
+    box = np.array([size[0] / 2.0, size[1] / 2.0, -size[2] / 2.0, dz,
+                    KERNEL_SPACINGS * fluid.spacing])
+    phi = np.empty((len(pts), slabs))
+    column_profiles(st.pos, st.inv_mass, st.radius, st.n, pose, pts, box, fluid.rho0, phi)
+    for k in range(len(pts)):
+        out[k] = surface_height(phi[k], dz)
     return out
 
 
-__all__ = ['BLOCK', 'KERNEL_SPACINGS', 'column_heights', 'gauge_names', 'gauge_points',
-           'heights']
+__all__ = ['BLOCK', 'KERNEL_SPACINGS', 'SLAB_SPACINGS', 'column_profiles', 'gauge_names',
+           'gauge_points', 'heights', 'surface_height']
