@@ -13,7 +13,7 @@ export ROS_DOMAIN_ID
 PYTEST_ARGS ?=
 ARGS ?=
 
-.PHONY: setup run test bench clean
+.PHONY: setup run damper test bench clean
 
 setup: $(STAMP)
 
@@ -26,6 +26,10 @@ $(STAMP): requirements.txt setup.py setup.cfg
 
 run: setup
 	$(VENV)/bin/water-tank-sim $(ARGS)
+
+# The example closed loop beside `make run` (same domain): see the README's robot section.
+damper: setup
+	$(VENV)/bin/slosh_damper $(ARGS)
 
 test: setup
 	$(VENV)/bin/ruff check water_tank_sim msg_adapters benchmarks test
