@@ -455,7 +455,7 @@ def test_node_answers_every_request_of_a_burst(node):
     dropped; the real-time factor after reset is not negative."""
     ros = node.ros
     # The client's own response queue must hold a burst too (rclpy's default keeps 10).
-    deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    deep = QoSProfile(depth=300, reliability=ReliabilityPolicy.RELIABLE)
     clients = {n: ros.node.create_client(t, n, qos_profile=deep) for n, t in
                (('pause', SetBool), ('step', Trigger), ('spawn_block', Trigger),
                 ('reset', Empty))}
@@ -484,7 +484,8 @@ def test_node_answers_every_request_of_a_burst(node):
     burst('spawn_block', Trigger.Request(), 20)
     burst('reset', Empty.Request())
     d = node.fresh_diag()
-    assert float(d['real_time_factor']) >= 0.0, d['real_time_factor']
+    rtf = float(d['real_time_factor'])
+    assert math.isnan(rtf) or rtf >= 0.0, d['real_time_factor']  # nan: not measured yet
     assert node.proc.alive()
 
 
