@@ -22,6 +22,8 @@ $(STAMP): requirements.txt setup.py setup.cfg
 	$(PY) -m pip install --upgrade -q pip setuptools wheel
 	$(PY) -m pip install -q -r requirements.txt
 	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
+	# Compile and cache the default scenes' Numba kernels now, so the first start is quick.
+	$(PY) -m water_tank_sim.jitcache
 	touch $(STAMP)
 
 run: setup

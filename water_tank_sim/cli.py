@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from . import jitcache
 from .bags.errors import BagError
 from .config import SPECS, Config, make_config
 from .errors import ConfigError
@@ -59,6 +60,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     cfg = scene_config(args)
     sim = Simulator(cfg)
+    notice = jitcache.cold_notice(sim.components)
+    if notice:
+        print(f'water-tank: {notice}', file=sys.stderr, flush=True)
     ticks = int(round(args.duration * cfg.rate_hz))
     recorder = None
     if args.bag:

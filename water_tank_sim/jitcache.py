@@ -20,12 +20,12 @@ from pathlib import Path
 # compile time measured on this machine for all of that component's kernels [s].
 PROBES: dict[str, tuple[tuple[tuple[str, str], ...], float]] = {
     'contacts': ((('balls', 'solve_contacts'), ('balls', 'pair_contacts'),
-                  ('octree', '_quantize')), 25.0),
+                  ('octree', '_quantize')), 30.0),
     'walls': ((('walls', 'wall_contacts'),), 5.0),
     'flip': ((('fluids.flip', 'p2g_all'), ('fluids.flip', 'g2p_advect'),
-              ('fluids.flip', 'pcg')), 55.0),
-    'pbf': ((('fluids.pbf', 'pbf_lambda'), ('fluids.pbf', 'pbf_delta')), 30.0),
-    'clavet': ((('fluids.clavet', 'clavet_density'), ('fluids.clavet', 'clavet_relax')), 30.0),
+              ('fluids.flip', 'pcg')), 60.0),
+    'pbf': ((('fluids.pbf', 'pbf_lambda'), ('fluids.pbf', 'pbf_delta')), 35.0),
+    'clavet': ((('fluids.clavet', 'clavet_density'), ('fluids.clavet', 'clavet_relax')), 25.0),
 }
 # What `make setup` compiles: the default ball scene and the default water model's scenes,
 # with the outputs the node builds (cloud, markers, wrench, gauges).

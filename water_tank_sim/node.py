@@ -37,7 +37,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 import msg_adapters as ma
 
-from . import live, realtime
+from . import jitcache, live, realtime
 from .commands import pose_target
 from .config import SPEC_BY_NAME, SPECS, Config, ParamSpec, coerce, make_config
 from .errors import ConfigError, InputError
@@ -215,6 +215,9 @@ class WaterTankNode(Node):
         self.foxglove = live.attach(self)  # None unless foxglove_port is set
         self._start_recorder()
         self.timer = self.create_timer(self.cfg.dt, self._tick)
+        notice = jitcache.cold_notice(self.sim.components)
+        if notice:  # the first tick compiles: say so before it, once
+            self.get_logger().info(notice)
         self.get_logger().info(
             f'scene {self.cfg.scene}: {self.sim.state.n} particles, components '
             f'{", ".join(self.sim.components)}; {self.cfg.rate_hz:g} Hz x '
@@ -368,6 +371,9 @@ class WaterTankNode(Node):
                 self.sim.set_live(cfg)  # leaves the old config in place if it raises
             else:
                 self.sim = Simulator(cfg)  # built aside: a refused config changes nothing
+                notice = jitcache.cold_notice(self.sim.components)
+                if notice:
+                    self.get_logger().info(notice)
         except ConfigError as exc:  # e.g. a scene that cannot run stably as configured
             self.rejected['parameter'] += 1
             self.get_logger().error(f'parameters not applied: {exc}')
