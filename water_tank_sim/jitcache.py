@@ -20,7 +20,7 @@ from pathlib import Path
 # compile time measured on this machine for all of that component's kernels [s].
 PROBES: dict[str, tuple[tuple[tuple[str, str], ...], float]] = {
     'contacts': ((('balls', 'solve_contacts'), ('balls', 'pair_contacts'),
-                  ('octree', '_quantize')), 30.0),
+                  ('balls', 'height_order')), 30.0),
     'walls': ((('walls', 'wall_contacts'),), 5.0),
     'flip': ((('fluids.flip', 'p2g_all'), ('fluids.flip', 'g2p_advect'),
               ('fluids.flip', 'pcg')), 60.0),
@@ -90,6 +90,7 @@ def warm(echo=print) -> float:
                 for _ in range(3):
                     sim.step()
                     rec.after_tick()
+                sim.metrics()  # what `water-tank run` reports at its end
             finally:
                 rec.close()
             echo(f'warm: {scene} compiled in {time.perf_counter() - t1:.0f} s')
