@@ -19,9 +19,13 @@ setup(
     install_requires=['setuptools', 'numpy', 'numba'],
     # `pip install -e '.[peers]'`: SPlisHSPlasH for `water-tank bench perf`'s peer rows (its
     # import needs the system libGLdispatch.so.0: apt-get install libglvnd0), MuJoCo (mujoco)
-    # and PyBullet (pybullet) for its balls_peers rows (benchmarks/ball_peers.py); not in make
-    # test.
-    extras_require={'peers': ['pysplishsplash==2.19.*', 'mujoco', 'pybullet']},
+    # and PyBullet (pybullet) for its balls_peers rows (benchmarks/ball_peers.py), Taichi
+    # (taichi, its MLS-MPM) and Genesis (genesis-world with torch, its SPH and MPM liquids) for
+    # its mpm_peers rows (benchmarks/mpm_peers.py); not in make test. Genesis is ~3 GB with
+    # torch (the CPU wheel is enough): it can live in a venv of its own, named to the bench by
+    # --peer-python genesis=PATH.
+    extras_require={'peers': ['pysplishsplash==2.19.*', 'mujoco', 'pybullet', 'taichi',
+                              'genesis-world', 'torch']},
     zip_safe=True,
     maintainer='water_tank_sim developers',
     maintainer_email='dev@water-tank-sim.invalid',

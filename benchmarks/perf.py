@@ -27,6 +27,10 @@
 #   water    the real-time factor at 60 Hz of the water scenes as they are configured at run
 #            time (their model and defaults; only the radius scaled to the particle count):
 #            tilt still and sloshing, dam break; (1/60 s) / (median tick + cloud).
+#   mpm_peers    the dam break at 12,288 (and 98,304) particles in sim seconds per wall second
+#            and its front against Martin & Moyce: ours (flip) and Taichi's MLS-MPM, Genesis's
+#            SPH and MPM liquids (mpm_peers.py; each in a subprocess of its own interpreter,
+#            --peer-python), interleaved (ours, a peer, ours, the next) at 1 and 2 threads.
 #   balls_peers  simulated seconds per wall second of our cube_drop ball scene (k^3 balls,
 #            default 10^3) and of MuJoCo and PyBullet on the same centres (ball_peers.py), by
 #            phase (falling, level, tilting 30 deg, tilted), interleaved phase by phase (ours,
@@ -56,7 +60,7 @@ from water_tank_sim.config import make_config
 from water_tank_sim.fluids.names import MODEL_SUFFIX, scene_name
 from water_tank_sim.quaternion import quat_from_axis_angle
 from water_tank_sim.simulator import Simulator
-from benchmarks import ball_peers, peers
+from benchmarks import ball_peers, mpm_peers, peers
 
 BYTES_PER_PARTICLE_SUBSTEP = 112
 
@@ -648,11 +652,14 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
 
 
 def versions() -> str:
-    """Versions of the peers and tools measured."""
-    import scipy
-
+    """Versions of the peers and tools measured (scipy: absent from a peers-only venv)."""
+    try:
+        import scipy
+        kd = f'scipy (cKDTree) {scipy.__version__}'
+    except ImportError:
+        kd = 'no scipy'
     return (f'python {sys.version.split()[0]}, numpy {np.__version__}, numba {nb.__version__}, '
-            f'scipy (cKDTree) {scipy.__version__}, {os.cpu_count()} cores')
+            f'{kd}, {os.cpu_count()} cores')
 
 
 PEER_COLS = ['who', 'method', 'threads', 'n', 'sim_per_wall', 'over_PBF', 'target_PBF',
@@ -663,7 +670,8 @@ WATER_COLS = ['scene', 'state', 'model', 'n', 'radius', 'substeps', 'tick_median
 BALL_PEER_COLS = (['who', 'version', 'n', 'dt_s', 'setup_s'] + list(ball_peers.PHASES)
                   + ['total', 'reached_s', 'speed_p90', 'speed_max', 'com_drift_m', 'escaped',
                      'note'])
-SECTIONS = ('search', 'steps', 'node', 'peers', 'balls', 'balls_peers', 'water', 'startup')
+SECTIONS = ('search', 'steps', 'node', 'peers', 'mpm_peers', 'balls', 'balls_peers', 'water',
+            'startup')
 
 
 def _peer_section(peer: list[dict], skipped: str | None) -> str:
@@ -682,6 +690,17 @@ def main(argv: list[str] | None = None) -> int:
                    help=f'comma-separated sections to run, of {",".join(SECTIONS)}')
     p.add_argument('--peer-boundary', choices=sorted(peers.BOUNDARIES), default='volume',
                    help="SPlisHSPlasH's walls: volume maps (its default) or boundary particles")
+    p.add_argument('--peer-python', default='',
+                   help='mpm_peers: interpreters of the peers, comma-separated NAME=PATH (NAME: '
+                        'taichi, genesis or a peer of --mpm-peers); default this one')
+    p.add_argument('--mpm-peers', default=','.join(mpm_peers.PEERS),
+                   help=f'mpm_peers: comma-separated, of {",".join(mpm_peers.PEERS)}')
+    p.add_argument('--mpm-sizes', default=None,
+                   help=f'mpm_peers: particle counts, of {",".join(map(str, mpm_peers.RADII))} '
+                        f'(default {",".join(map(str, mpm_peers.SIZES))}; skipped in --quick)')
+    p.add_argument('--mpm-cap', type=float, default=math.inf,
+                   help='mpm_peers: wall seconds a peer may take over its timed window (it stops '
+                        'after the tick past it; default none)')
     p.add_argument('--ball-block', type=int, default=None,
                    help='balls_peers: balls per block edge (k: k^3 balls; default 10, quick 5)')
     p.add_argument('--ball-end', type=float, default=None,
@@ -760,6 +779,22 @@ def main(argv: list[str] | None = None) -> int:
         print(_peer_section(peer, skipped))
         md.append('### Dam break vs SPlisHSPlasH (sim s per wall s)\n\n'
                   + _peer_section(peer, skipped))
+    mpm: list[dict] = []
+    if 'mpm_peers' in only:
+        head = ('Dam break in sim s per wall s and its front against Martin & Moyce: ours vs '
+                'particle-grid and robotics peers (same lattice, same window, interleaved)')
+        print(f'\n## {head}\n')
+        if args.quick:  # minutes of peer runs: never in --quick (make test)
+            text = 'mpm_peers rows skipped: --quick\n'
+        else:
+            sizes = ([int(x) for x in args.mpm_sizes.split(',')] if args.mpm_sizes
+                     else list(mpm_peers.SIZES))
+            names = tuple(x.strip() for x in args.mpm_peers.split(',') if x.strip())
+            pythons = dict(x.split('=', 1) for x in args.peer_python.split(',') if '=' in x)
+            mpm = mpm_peers.bench(sizes, names=names, pythons=pythons, cap_s=args.mpm_cap)
+            text = mpm_peers.DIFFERENCES + '\n\n' + _table(mpm, mpm_peers.COLS) + '\n'
+        print(text)
+        md.append(f'### {head}\n\n' + text)
     phases: list[dict] = []
     if 'balls' in only:
         phases = bench_ball_phases(BALL_REST_SIZES[:1], settle=3.0, hold=0.5) if args.quick \
@@ -804,8 +839,8 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         for name, rows in (('search', search), ('steps', steps), ('node', node),
-                           ('peers', peer), ('balls', phases), ('balls_peers', ballp),
-                           ('water', water)):
+                           ('peers', peer), ('mpm_peers', mpm), ('balls', phases),
+                           ('balls_peers', ballp), ('water', water)):
             if rows:
                 _write_csv(out / f'{name}.csv', rows)
         (out / 'perf.md').write_text('\n\n'.join(md) + '\n')
