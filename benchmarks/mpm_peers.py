@@ -108,8 +108,8 @@ def dam_case(sim: Any, directory: str) -> dict[str, Any]:
 
 def measure(case: dict[str, Any], snaps: np.ndarray) -> dict[str, Any]:
     """Front and column height after every tick of ``snaps`` (ticks + 1, n, 3) [m, from the
-    tank's low corner] against Martin & Moyce (dambreak.compare: over the published points the
-    run covers), the front at FRONT_TICK (nan if the run stopped before) and the fraction of
+    tank's low corner] against Martin & Moyce (dambreak.compare; nan unless the run reached
+    END_TICKS), the front at FRONT_TICK (nan if the run stopped before) and the fraction of
     particles inside the tank at the end."""
     from water_tank_sim.fluids import dambreak, measures
 
@@ -122,6 +122,8 @@ def measure(case: dict[str, Any], snaps: np.ndarray) -> dict[str, Any]:
     front = np.array([e['front_position_m'] for e in ext])
     height = np.array([e['column_height_m'] for e in ext])
     out = dambreak.compare(t, front, height, a, g)
+    if len(front) < case['end_ticks']:  # a capped run covers the first points only: no verdict
+        out['front_exp_err'] = out['height_exp_err'] = math.nan
     t_f = FRONT_TICK / case['rate_hz']
     exp_t, exp_z = dambreak.experiment()['front']
     z_mm = float(np.interp(t_f * math.sqrt(2 * g / a), exp_t, exp_z))
@@ -233,9 +235,12 @@ def matched(ours: dict[str, Any], ticks: int, rate_hz: float) -> float:
     return ticks / rate_hz / sum(ours['tick_wall_s'][:ticks])
 
 
-def _cells(case: dict[str, Any], who: str) -> str:
-    if who == 'ours':
+def _cells(case: dict[str, Any], name: str) -> str:
+    """The grid's cells inside our walls (x, y, z) of 'ours' or peer ``name`` ('' for SPH)."""
+    if name == 'ours':
         return 'x'.join(str(d) for d in case['ours_dims'])
+    if 'SPH' in PEERS[name].method:
+        return ''
     return 'x'.join(str(int(round(t / case['cell_m']))) for t in case['tank'])
 
 
