@@ -76,8 +76,8 @@ DIFFERENCES = (
     'flip (APIC, MAC grid of 2 spacings, pressure projection, grid CFL 2 cells a substep), '
     'float64. Taichi: mpm3d\'s weakly compressible MLS-MPM (c 20 m/s, dt 0.256 dx / c: 53 / 105 '
     'substeps a tick), cubic cells of our cell size, our walls on its nodes, float32. Genesis '
-    '1.4: its tutorials\' SPH (WCSPH, c ~19 m/s, dt 0.04 s/m x d) with centre-clamp walls r '
-    'inside ours, and MPM liquid (c ~17 m/s, dt 0.0256 s/m x dx) on our cells, float32, '
+    '1.4: its tutorials\' SPH (WCSPH, c ~19 m/s, dt 0.04 s/m x d) with centre-clamp walls 0.99 '
+    'r inside ours, and MPM liquid (c ~17 m/s, dt 0.0256 s/m x dx) on our cells, float32, '
     'its regular sampler on our lattice.')
 
 
