@@ -1,4 +1,4 @@
-"""The particle-grid peers' driver: rows say why a peer cannot run; our run is measured as theirs."""
+"""The particle-grid peers' driver: rows say why a peer cannot run; ours is measured as theirs."""
 
 from __future__ import annotations
 
