@@ -151,3 +151,26 @@ def test_counters_and_small_refusals(ros, start_node):
     assert not res.successful
     ros.wait_for(lambda: int(diag_values(diags)['rejected_parameter']) == before + 3, 20,
                  'the empty frame, the undeclared name and use_sim_time counted')
+
+
+def test_refused_blocks_and_cancelled_steps_have_their_own_counters(ros, start_node):
+    """A spawn_block refused for lack of room counts in rejected_spawn_block (not in the spawn
+    topic's rejected_spawn), and steps accepted while paused but unpaused before their tick in
+    rejected_step_cancelled: each call is applied_<kind> or rejected_<kind>."""
+    start_node(scene='cube_drop', block=[3.0, 3.0, 3.0], max_particles=27, status_period=0.1)
+    diags = ros.subscribe('diagnostics', DiagnosticArray)
+    ros.wait_for(lambda: diags, 40, 'diagnostics')
+    blocks = _burst(ros, Trigger, 'spawn_block', [Trigger.Request() for _ in range(4)])
+    assert not any(r.success for r in blocks)  # the first block fills max_particles
+    assert ros.call(SetBool, 'pause', SetBool.Request(data=True)).success
+    steps = _burst(ros, Trigger, 'step', [Trigger.Request() for _ in range(30)])
+    assert all(r.success for r in steps)
+    assert ros.call(SetBool, 'pause', SetBool.Request(data=False)).success
+
+    def counted() -> bool:
+        d = diag_values(diags)
+        return int(d['applied_step']) + int(d['rejected_step_cancelled']) == 30
+    ros.wait_for(counted, 20, '30 steps applied or cancelled')
+    d = diag_values(diags)
+    assert int(d['rejected_spawn_block']) == 4 and int(d['rejected_spawn']) == 0, d
+    assert int(d['rejected_step_cancelled']) > 0, d  # one step a tick: most still waited

@@ -45,8 +45,12 @@ from .publish import Status, TickPublisher
 from .simulator import Simulator, block_refusal
 
 NODE_SPEC_BY_NAME = {s.name: s for s in NODE_SPECS}
+# Each message or request of a kind is applied_<kind> or rejected_<kind> (step: rejected as
+# step_not_paused, or step_cancelled when the simulation is unpaused before its tick); the
+# cmd_vel_clamped, spawn_dropped and spawn_speed_clamped counts are outcomes of applied ones.
 REJECT_KINDS = ('orientation', 'cmd_vel', 'cmd_vel_clamped', 'pose_cmd', 'spawn', 'spawn_cloud',
-                'spawn_dropped', 'spawn_speed_clamped', 'parameter', 'step_not_paused')
+                'spawn_block', 'spawn_dropped', 'spawn_speed_clamped', 'parameter',
+                'step_not_paused', 'step_cancelled')
 APPLIED_KINDS = ('orientation', 'cmd_vel', 'pose_cmd', 'spawn', 'spawn_cloud', 'reset', 'pause',
                  'step', 'spawn_block')
 # Frame parameters: a TF frame name (RViz2 and Foxglove drop messages with an empty one).
@@ -512,8 +516,9 @@ class WaterTankNode(Node):
 
     def _set_paused(self, paused: bool) -> None:
         self.paused = paused
-        if not paused:
-            self._step_requests = 0  # steps asked for while paused do not wait for the next pause
+        if not paused:  # steps asked for while paused do not wait for the next pause
+            self.rejected['step_cancelled'] += self._step_requests
+            self._step_requests = 0
 
     def _srv_step(self, request: Any, response: Any) -> Any:
         if not self._pause_wanted:
@@ -529,7 +534,7 @@ class WaterTankNode(Node):
     def _srv_spawn_block(self, request: Any, response: Any) -> Any:
         plan = self.sim.block_plan()  # what the room there is now allows (no random draw)
         if plan.refused or plan.added == 0:
-            self._reject('spawn', plan.message() or 'spawn_block: no room')
+            self._reject('spawn_block', plan.message() or 'spawn_block: no room')
             response.success = False
             response.message = plan.message() or 'spawn_block: the tank has no room'
             return response
