@@ -174,3 +174,4 @@ def test_refused_blocks_and_cancelled_steps_have_their_own_counters(ros, start_n
     d = diag_values(diags)
     assert int(d['rejected_spawn_block']) == 4 and int(d['rejected_spawn']) == 0, d
     assert int(d['rejected_step_cancelled']) > 0, d  # one step a tick: most still waited
+    assert int(d['ticks']) > 0 and int(d['skipped_ticks']) >= 0

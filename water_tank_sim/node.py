@@ -43,6 +43,7 @@ from .errors import ConfigError, InputError
 from .node_params import NODE_SPECS, parse_cloud_fields
 from .publish import Status, TickPublisher
 from .simulator import Simulator, block_refusal
+from .tickstats import TickStats
 
 NODE_SPEC_BY_NAME = {s.name: s for s in NODE_SPECS}
 # Each message or request of a kind is applied_<kind> or rejected_<kind> (step: rejected as
@@ -218,6 +219,7 @@ class WaterTankNode(Node):
         self.foxglove = live.attach(self)  # None unless foxglove_port is set
         self._start_recorder()
         self.timer = self.create_timer(self.cfg.dt, self._tick)
+        self.tick_stats = TickStats(self.timer.timer_period_ns)
         self.get_logger().info(
             f'scene {self.cfg.scene}: {self.sim.state.n} particles, components '
             f'{", ".join(self.sim.components)}; {self.cfg.rate_hz:g} Hz x '
@@ -393,6 +395,7 @@ class WaterTankNode(Node):
                 self.timer.cancel()
                 self.destroy_timer(self.timer)
                 self.timer = self.create_timer(cfg.dt, self._tick)
+                self.tick_stats = TickStats(self.timer.timer_period_ns)
 
     def driver_reset_notice(self, changes: dict[str, Any]) -> None:
         """Log a rebuild caused by non-live parameters."""
@@ -592,6 +595,20 @@ class WaterTankNode(Node):
 
     # ------------------------------------------------------------------ the tick
     def _tick(self) -> None:
+        clock = self.get_clock()
+        stats = self.tick_stats  # a new rate replaces it (and the timer) during the tick
+        stats.begin(clock.now().nanoseconds, self._next_call_ns(clock))
+        try:
+            self._tick_work()
+        finally:
+            stats.finish(clock.now().nanoseconds)
+
+    def _next_call_ns(self, clock: Any) -> int | None:
+        """When the timer calls next [ns, its clock], or None if it is cancelled."""
+        left = self.timer.time_until_next_call()
+        return None if left is None else clock.now().nanoseconds + left
+
+    def _tick_work(self) -> None:
         self._drain()
         applied = bool(self._queue)
         while self._queue:
@@ -662,7 +679,8 @@ class WaterTankNode(Node):
                  'realtime_advice': hint or '',
                  **{f'rejected_{k}': v for k, v in self.rejected.items()},
                  'rejected_total': sum(self.rejected.values()),
-                 **{f'applied_{k}': v for k, v in self.applied.items()}}
+                 **{f'applied_{k}': v for k, v in self.applied.items()},
+                 **self.tick_stats.values()}
         record_error = self._record_error
         if self.recorder is not None:
             stats = self.recorder.stats()
