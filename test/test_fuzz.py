@@ -406,8 +406,9 @@ def test_node_answers_every_request_of_a_burst(node):
     """50 calls at once per service are all answered; steps still queued at unpause are
     dropped; the real-time factor after reset is not negative."""
     ros = node.ros
-    # The client's own response queue must hold a burst too (rclpy's default keeps 10).
-    deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    # The client's own response queue must hold a burst too (rclpy's default keeps 10): the
+    # node answers a whole burst at one tick.
+    deep = QoSProfile(depth=400, reliability=ReliabilityPolicy.RELIABLE)
     clients = {n: ros.node.create_client(t, n, qos_profile=deep) for n, t in
                (('pause', SetBool), ('step', Trigger), ('spawn_block', Trigger),
                 ('reset', Empty))}
@@ -436,7 +437,7 @@ def test_node_answers_every_request_of_a_burst(node):
     burst('spawn_block', Trigger.Request(), 20)
     burst('reset', Empty.Request())
     d = node.fresh_diag()
-    assert float(d['real_time_factor']) >= 0.0, d['real_time_factor']
+    assert not float(d['real_time_factor']) < 0.0, d['real_time_factor']  # nan: not yet known
     assert node.proc.alive()
 
 
