@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 
 from water_tank_sim.config import make_config
@@ -59,8 +60,16 @@ def soak(duration: float = 3600.0, spawn_every: float = 60.0, tilt_every: float 
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`water-tank bench soak [--duration S]`: exit 1 if anything escaped or memory grew."""
-    p = argparse.ArgumentParser(prog='water-tank bench soak', description=__doc__)
+    """`water-tank bench soak [--duration S]`: exit 1 if anything escaped or memory grew.
+    `--node` runs the node soak instead (benchmarks/node_soak.py; `--node --help`)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if '--node' in argv:
+        from benchmarks import node_soak
+        argv.remove('--node')
+        return node_soak.main(argv)
+    p = argparse.ArgumentParser(prog='water-tank bench soak', description=__doc__,
+                                epilog='--node: the node as a process under combined load '
+                                '(see --node --help)')
     p.add_argument('--duration', type=float, default=3600.0, help='simulated seconds')
     p.add_argument('--max-particles', type=int, default=20000,
                    help='capacity: spawns beyond it are dropped (and counted)')

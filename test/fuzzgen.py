@@ -8,7 +8,7 @@ import collections
 from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import Point, Quaternion, Twist, Vector3
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Twist, Vector3
 from hypothesis import strategies as st
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
@@ -41,6 +41,17 @@ def twists() -> st.SearchStrategy[Twist]:
 
 def points() -> st.SearchStrategy[Point]:
     return st.builds(Point, x=big_floats(), y=big_floats(), z=big_floats())
+
+
+def pose_cmds(world: str = 'world') -> st.SearchStrategy[PoseStamped]:
+    """tank/pose_cmd: half within 0.4 m of the origin (reachable under the default
+    max_travel) with a generated attitude, half any floats; frames mostly `world`, sometimes
+    another or empty."""
+    near = st.floats(-0.23, 0.23)
+    position = st.one_of(st.builds(Point, x=near, y=near, z=near), points())
+    frame = st.sampled_from((world, world, world, 'tank', '', 'map'))
+    return st.builds(PoseStamped, header=st.builds(Header, frame_id=frame),
+                     pose=st.builds(Pose, position=position, orientation=quaternions()))
 
 
 # PointField datatype -> numpy dtype (1..8); 0, 9 and 42 are invalid on purpose.

@@ -1,6 +1,9 @@
-"""A short soak: spawns and tilts, every tick contained and finite, memory not growing."""
+"""Soaks: the simulator headless (spawns and tilts, every tick contained and finite, memory
+not growing), and the node as a process under combined load (nothing lost)."""
 
 from __future__ import annotations
+
+import pytest
 
 from benchmarks import soak
 
@@ -11,3 +14,30 @@ def test_short_soak_keeps_everything_inside():
     assert r['escaped_ticks'] == 0 and r['nonfinite_ticks'] == 0
     assert r['spawned'] > 0 and r['particles'] > 1000
     assert r['rss_end_mb'] < 1.2 * r['rss_start_mb']
+
+
+# The node's memory may grow by less than this over the last 48 s of a 60 s soak [MB]: the
+# recording, the Foxglove client's backlog and the allocator move it by a few MB, while keeping
+# one particle cloud a tick (1,024 points x 20 bytes at 60 Hz) would add about 59 MB.
+NODE_RSS_GROWTH_MB = 16.0
+
+
+@pytest.mark.soak
+def test_node_soak_60s(domain, tmp_path):
+    """The node as a process, recording and serving one Foxglove client, under 60 s of the fuzz
+    inputs and service bursts: every counter adds up, the node lives to the end and stops
+    cleanly, the bag resims bit-identically, memory stays flat."""
+    from benchmarks import node_soak, soak_report
+
+    r = node_soak.node_soak(60.0, domain=domain, workdir=str(tmp_path), echo=lambda s: None)
+    print('\n' + soak_report.text(r))
+    bad = [c for c in r['counters'] if not c['ok']]
+    assert not bad, bad
+    assert r['alive_to_end'] and r['exit_code'] == 0
+    assert r['resim']['ok'] and r['resim']['complete'] and r['resim']['skipped'] == 0
+    assert r['rss']['growth_mb'] < NODE_RSS_GROWTH_MB, r['rss']
+    assert r['foxglove']['counts']['particles'] > 0 and not r['foxglove']['error']
+    assert r['foxglove']['last_diagnostics_match']
+    t = r['ticks']
+    # The node's own tick accounting covers the wall clock (a slot or two at either end).
+    assert abs(t['unaccounted_slots']) < 5, t
