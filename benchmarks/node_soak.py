@@ -298,7 +298,8 @@ def node_soak(duration: float = 600.0, rate: float = 25.0, burst_every: float = 
         rate: input messages per second over the five topics [1/s].
         burst_every: seconds between service bursts [s].
         domain: ROS_DOMAIN_ID of the node and the client (nothing else may run a node there).
-        workdir: where the bag and the node's log go (default: a new temporary directory).
+        workdir: where the bag, the node's log and result.json (the returned measures) go
+            (default: a new temporary directory).
         max_particles: the node's capacity.
         status_period: the node's diagnostics period [s].
         rss_every: seconds between two samples of the node's memory [s].
@@ -398,6 +399,7 @@ def node_soak(duration: float = 600.0, rate: float = 25.0, burst_every: float = 
     out['bag_mb'] = sum(f.stat().st_size for f in (work / 'bag').rglob('*')) / 2**20
     if not keep_bag:
         shutil.rmtree(work / 'bag', ignore_errors=True)
+    (work / 'result.json').write_text(json.dumps(out, indent=1, default=str))
     return out
 
 

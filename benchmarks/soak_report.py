@@ -161,6 +161,10 @@ How the counters are defined (diagnostics keys; each message or request counts o
   (per spawned point faster than 1000 m/s) are outcomes of applied inputs, predicted exactly;
   rejected_parameter must stay 0 (no parameter is set); spawn_dropped counts spawns (Point,
   cloud, block, late block sites) that dropped particles for capacity, not predicted.
+
+The first runs found two gaps, closed since: spawn_block's refusals were counted in the spawn
+topic's `rejected_spawn` (spawn_block had no rejected counter), and steps still waiting when the
+simulation was unpaused were dropped uncounted (docs/decisions.md, "Node soak").
 """
 
 
