@@ -44,6 +44,10 @@ RATE_HZ = 60.0  # the node's default tick rate (config.SPECS rate_hz), not chang
 BLOCK = [8.0, 8.0, 8.0]
 MAX_PARTICLES = 1024
 SPEED_LIMITS = {'max_linear_speed': 1.0, 'max_angular_speed': 1.0}
+# The node's namespace: a test suite on the same domain calls the root `pause`, `step`... of
+# every node there (a service client's request reaches every server), and publishes diagnostics
+# of its own nodes; a namespace of this process keeps both out of the soak's counts.
+NAMESPACE = f'/node_soak_{os.getpid()}'
 
 
 def proc_sample(pid: int) -> tuple[float, float]:
@@ -60,16 +64,18 @@ class FoxWatch:
     """A Foxglove client subscribed to `topics`, read on its own thread: counts, bytes and the
     longest gap between two messages per topic, and the last diagnostics payload (CDR)."""
 
-    def __init__(self, port: int, topics: tuple[str, ...] = ('particles', 'diagnostics'),
-                 timeout: float = 90.0) -> None:
+    def __init__(self, port: int, ns: str = '', topics: tuple[str, ...] = ('particles',
+                 'diagnostics'), timeout: float = 90.0) -> None:
         from foxclient import FoxClient
 
         self.fox = FoxClient(port, timeout=timeout, max_queue=None)
-        self.fox.wait(lambda: all(self._name(t) for t in topics), timeout, 'advertise')
+        names = {t: f'{ns}/{t}' for t in topics}
+        self.fox.wait(lambda: all(n in self.fox.channels for n in names.values()), timeout,
+                      'advertise')
         self._topic: dict[int, str] = {}
-        for t in topics:
-            self.fox.subscribe(self._name(t))
-            self._topic[self.fox._subs[self._name(t)]] = t
+        for t, name in names.items():
+            self.fox.subscribe(name)
+            self._topic[self.fox._subs[name]] = t
         self.count = dict.fromkeys(topics, 0)
         self.bytes = dict.fromkeys(topics, 0)
         self.max_gap = dict.fromkeys(topics, 0.0)
@@ -80,9 +86,6 @@ class FoxWatch:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name='foxwatch', daemon=True)
         self._thread.start()
-
-    def _name(self, topic: str) -> str | None:
-        return next((n for n in self.fox.channels if n.lstrip('/') == topic), None)
 
     def _run(self) -> None:
         ws = self.fox.ws
@@ -193,10 +196,12 @@ def _drained(sent: dict[str, int], node: dict[str, Any]) -> bool:
 class _Diagnostics:
     """The node's diagnostics over DDS: (receive time [s, monotonic], header stamp [s], values)."""
 
-    def __init__(self, node: Any) -> None:
+    def __init__(self, node: Any, topic: str) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         self.samples: list[tuple[float, float, dict[str, Any]]] = []
-        node.create_subscription(DiagnosticArray, 'diagnostics', self._on, 100)
+        self.topic = topic
+        self.node = node
+        node.create_subscription(DiagnosticArray, topic, self._on, 100)
 
     def _on(self, msg: Any) -> None:
         st = msg.status[0]
@@ -206,6 +211,9 @@ class _Diagnostics:
 
     def last(self) -> dict[str, Any]:
         return self.samples[-1][2] if self.samples else {}
+
+    def publishers(self) -> int:
+        return self.node.count_publishers(self.topic)
 
 
 def _tick_figures(samples: list[tuple[float, float, dict[str, Any]]]) -> dict[str, Any]:
@@ -248,9 +256,21 @@ def _rss_figures(rss: list[tuple[float, float, float]], duration: float) -> dict
 def _start(domain: int, work: Path, port: int, params: dict[str, Any], echo: Any) -> Any:
     from rosfixtures import NodeProcess
     params = dict(params, record=str(work / 'bag'), foxglove_port=port)
-    echo(f'node soak: starting the node on domain {domain} (bag {work / "bag"}, Foxglove '
-         f'port {port})')
-    return NodeProcess(domain, params, log_path=work / 'node.log')
+    echo(f'node soak: starting the node in {NAMESPACE} on domain {domain} (bag '
+         f'{work / "bag"}, Foxglove port {port})')
+    return NodeProcess(domain, params, namespace=NAMESPACE, log_path=work / 'node.log')
+
+
+def _strangers(seen: dict[str, int], load: InputLoad, diags: _Diagnostics) -> dict[str, int]:
+    """Add to `seen` (the most at any sample) other publishers and clients of the node's
+    inputs and other publishers of its diagnostics; returns `seen`."""
+    now = load.strangers()
+    extra = diags.publishers() - 1
+    if extra:
+        now[diags.topic] = extra
+    for k, v in now.items():
+        seen[k] = max(seen.get(k, 0), v)
+    return seen
 
 
 def _wait(ros: Any, cond: Any, timeout: float, what: str, proc: Any) -> None:
@@ -325,19 +345,16 @@ def node_soak(duration: float = 600.0, rate: float = 25.0, burst_every: float = 
                            'node_params': params,
                            'workdir': str(work)}
     try:
-        diags = _Diagnostics(ros.node)
-        load = InputLoad(ros.node, pools, rate, burst_every, Limits(**SPEED_LIMITS))
+        diags = _Diagnostics(ros.node, f'{NAMESPACE}/diagnostics')
+        load = InputLoad(ros.node, pools, rate, burst_every, Limits(**SPEED_LIMITS), NAMESPACE)
         _wait(ros, lambda: diags.samples and load.ready(), 120, 'the node, its inputs and '
               'services', proc)
-        if ros.node.count_publishers('/diagnostics') != 1:
-            msg = (f'another node publishes /diagnostics on domain {domain}; the soak needs a '
-                   f'domain of its own (--domain)')
-            raise RuntimeError(msg)
-        fox = FoxWatch(port)
+        fox = FoxWatch(port, NAMESPACE)
         ros.spin(1.0)
         echo(f'node soak: load for {duration:g} s ({rate:g} messages/s, a service burst every '
              f'{burst_every:g} s)')
         rss: list[tuple[float, float, float]] = []
+        strangers: dict[str, int] = {}
         t0 = time.monotonic()
         out['loadavg_start'] = os.getloadavg()
         first_diag = len(diags.samples)
@@ -348,6 +365,7 @@ def node_soak(duration: float = 600.0, rate: float = 25.0, burst_every: float = 
             if now >= next_rss:
                 rss.append((now - t0, *proc_sample(proc.proc.pid)))
                 next_rss += rss_every
+                _strangers(strangers, load, diags)
             if now >= next_echo:
                 d = diags.last()
                 echo(f'node soak: {now - t0:.0f} s, sent {sum(load.sent.values())}, particles '
@@ -367,6 +385,7 @@ def node_soak(duration: float = 600.0, rate: float = 25.0, burst_every: float = 
         final = diags.last()
         rss.append((time.monotonic() - t0, *proc_sample(proc.proc.pid)))
         out['alive_to_end'] = proc.alive()
+        out['strangers'] = _strangers(strangers, load, diags)
         fox_last = fox.last_diagnostics
         fox.close()
         fox_stats = {'counts': fox.count, 'bytes': fox.bytes, 'max_gap_s': fox.max_gap,

@@ -114,6 +114,7 @@ class InputLoad:
         rate: input messages per second over all five topics [1/s].
         burst_every: seconds between two service bursts [s].
         limits: the node's limits (for the predictions).
+        ns: the node's namespace ('' or '/name').
 
     Attributes:
         sent: messages and requests sent, by kind.
@@ -123,7 +124,7 @@ class InputLoad:
     """
 
     def __init__(self, node: Any, pools: dict[str, list[Any]], rate: float = 25.0,
-                 burst_every: float = 5.0, limits: Limits | None = None) -> None:
+                 burst_every: float = 5.0, limits: Limits | None = None, ns: str = '') -> None:
         from geometry_msgs.msg import Point, PoseStamped, Quaternion, Twist
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import PointCloud2
@@ -138,12 +139,11 @@ class InputLoad:
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         types = {'orientation': Quaternion, 'cmd_vel': Twist, 'pose_cmd': PoseStamped,
                  'spawn': Point, 'spawn_cloud': PointCloud2}
-        self.pubs = {k: node.create_publisher(types[k], TOPICS[k], deep) for k in TOPIC_KINDS}
-        self.clients = {
-            'reset': node.create_client(Empty, 'reset', qos_profile=deep),
-            'pause': node.create_client(SetBool, 'pause', qos_profile=deep),
-            'step': node.create_client(Trigger, 'step', qos_profile=deep),
-            'spawn_block': node.create_client(Trigger, 'spawn_block', qos_profile=deep)}
+        self.pubs = {k: node.create_publisher(types[k], f'{ns}/{TOPICS[k]}', deep)
+                     for k in TOPIC_KINDS}
+        srv_types = {'reset': Empty, 'pause': SetBool, 'step': Trigger, 'spawn_block': Trigger}
+        self.clients = {k: node.create_client(t, f'{ns}/{k}', qos_profile=deep)
+                        for k, t in srv_types.items()}
         self._req = {'reset': Empty.Request, 'step': Trigger.Request,
                      'spawn_block': Trigger.Request}
         self._setbool = SetBool.Request
@@ -158,6 +158,15 @@ class InputLoad:
         self._burst: Iterator[Callable[[], bool]] | None = None
         self._waiting: Callable[[], bool] | None = None
         self._bursts = 0
+
+    def strangers(self) -> dict[str, int]:
+        """Publishers and service clients on the node's inputs other than this load's (another
+        process on the domain would change the node's counters), by topic or service."""
+        node = self.node
+        out = {p.topic_name: node.count_publishers(p.topic_name) - 1 for p in self.pubs.values()}
+        out.update({c.srv_name: node.count_clients(c.srv_name) - 1
+                    for c in self.clients.values()})
+        return {k: v for k, v in out.items() if v}
 
     def ready(self) -> bool:
         """Every topic has the node subscribed and every service is available."""

@@ -45,7 +45,8 @@ def _n(v: Any) -> str:
 
 def passed(r: dict[str, Any]) -> bool:
     """Counters add up, the bag resims, the node lived and stopped cleanly, memory flat."""
-    return bool(r['counters_ok'] and r.get('drained') and r['resim']['ok']
+    return bool(r['counters_ok'] and r.get('drained') and not r.get('strangers')
+                and r['resim']['ok']
                 and r.get('alive_to_end')
                 and r.get('exit_code') == 0
                 and r['rss']['growth_pct'] < RSS_GROWTH_LIMIT_PCT)
@@ -65,7 +66,9 @@ def summary_rows(r: dict[str, Any]) -> list[tuple[str, str, str]]:
                  f"{r['load_wall_s']:.0f} s ({r['rate']:g} messages/s, a burst every "
                  f"{r['burst_every_s']:g} s)", MEANING['load']),
         ('counters', f"{len(ok_rows)} of {len(r['counters'])} add up"
-                     + ('' if r.get('drained') else '; the node never counted every input'),
+                     + ('' if r.get('drained') else '; the node never counted every input')
+                     + (f"; other processes used the node's inputs: {r['strangers']}"
+                        if r.get('strangers') else ''),
          MEANING['counters']),
         ('node memory', f"{rss['base_mb']:.1f} MB at {rss['base_at_s']:.0f} s -> "
                         f"{rss['end_mb']:.1f} MB at the end ({rss['growth_mb']:+.1f} MB, "
@@ -172,7 +175,8 @@ def doc_section(r: dict[str, Any], command: str) -> str:
     """The docs/reliability.md section of a run."""
     date = datetime.date.today().isoformat()
     return (f"{SECTION}\n\n`{command}` ({date}; {r['duration_s']:g} s of load on 2 cores): "
-            f"the node as a process ({_params(r)}), recording, serving Foxglove to one client, "
+            f"the node as a process in a namespace of its own ({_params(r)}), recording, serving "
+            f"Foxglove to one client, "
             f"and an rclpy client sending the load. At the end the inputs stop, the node drains, "
             f"its last diagnostics are read, SIGINT stops it and the bag is re-simulated. "
             f"Verdict: {'PASS' if passed(r) else 'FAIL'}.\n\n"

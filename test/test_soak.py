@@ -32,7 +32,7 @@ def test_node_soak_60s(domain, tmp_path):
     r = node_soak.node_soak(60.0, domain=domain, workdir=str(tmp_path), echo=lambda s: None)
     print('\n' + soak_report.text(r))
     bad = [c for c in r['counters'] if not c['ok']]
-    assert not bad, bad
+    assert not bad and r['drained'] and not r['strangers'], (bad, r['strangers'])
     assert r['alive_to_end'] and r['exit_code'] == 0
     assert r['resim']['ok'] and r['resim']['complete'] and r['resim']['skipped'] == 0
     assert r['rss']['growth_mb'] < NODE_RSS_GROWTH_MB, r['rss']
