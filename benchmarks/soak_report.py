@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime
 import re
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -174,13 +175,14 @@ simulation was unpaused were dropped uncounted (docs/decisions.md, "Node soak").
 def doc_section(r: dict[str, Any], command: str) -> str:
     """The docs/reliability.md section of a run."""
     date = datetime.date.today().isoformat()
-    return (f"{SECTION}\n\n`{command}` ({date}; {r['duration_s']:g} s of load on 2 cores): "
-            f"the node as a process in a namespace of its own ({_params(r)}), recording, serving "
-            f"Foxglove to one client, "
-            f"and an rclpy client sending the load. At the end the inputs stop, the node drains, "
-            f"its last diagnostics are read, SIGINT stops it and the bag is re-simulated. "
-            f"Verdict: {'PASS' if passed(r) else 'FAIL'}.\n\n"
-            f"{summary_table(r, meaning=True)}\n\n{counter_table(r)}\n\n{IDENTITIES}")
+    intro = textwrap.fill(
+        f"`{command}` ({date}; {r['duration_s']:g} s of load on 2 cores): the node as a process "
+        f"in a namespace of its own ({_params(r)}), recording, serving Foxglove to one client, "
+        f"and an rclpy client sending the load. At the end the inputs stop, the node drains, "
+        f"its last diagnostics are read, SIGINT stops it and the bag is re-simulated. "
+        f"Verdict: {'PASS' if passed(r) else 'FAIL'}.", width=96, break_on_hyphens=False)
+    return (f"{SECTION}\n\n{intro}\n\n{summary_table(r, meaning=True)}\n\n"
+            f"{counter_table(r)}\n\n{IDENTITIES}")
 
 
 def _params(r: dict[str, Any]) -> str:

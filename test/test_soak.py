@@ -16,6 +16,20 @@ def test_short_soak_keeps_everything_inside():
     assert r['rss_end_mb'] < 1.2 * r['rss_start_mb']
 
 
+def test_counter_rows_check_sent_against_applied_and_rejected():
+    """Each kind adds up only if sent = applied + rejected and the refusals are as predicted;
+    a step is applied, refused or cancelled."""
+    from benchmarks.node_soak import counter_rows
+
+    sent = {'spawn': 10, 'spawn_block': 4, 'step': 6, 'pause': 2}
+    node = {'applied_spawn': 10, 'rejected_spawn': 2, 'applied_spawn_block': 2,
+            'applied_step': 3, 'rejected_step_not_paused': 1, 'rejected_step_cancelled': 2,
+            'applied_pause': 2}
+    rows = {r['kind']: r for r in counter_rows(sent, {'rejected_step_not_paused': 1}, node)}
+    assert not rows['spawn']['ok'] and not rows['spawn_block']['ok']  # refusals counted apart
+    assert rows['step']['ok'] and rows['step']['cancelled'] == 2 and rows['pause']['ok']
+
+
 # The node's memory may grow by less than this over the last 48 s of a 60 s soak [MB]: the
 # recording, the Foxglove client's backlog and the allocator move it by a few MB, while keeping
 # one particle cloud a tick (1,024 points x 20 bytes at 60 Hz) would add about 59 MB.
