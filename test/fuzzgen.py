@@ -72,6 +72,17 @@ def pose_stampeds(draw: Any) -> PoseStamped:
     return PoseStamped(header=Header(frame_id=frame), pose=Pose(position=position, orientation=q))
 
 
+def pose_cmds(world: str = 'world') -> st.SearchStrategy[PoseStamped]:
+    """tank/pose_cmd: half within 0.4 m of the origin (reachable under the default
+    max_travel) with a generated attitude, half any floats; frames mostly `world`, sometimes
+    another or empty."""
+    near = st.floats(-0.23, 0.23)
+    position = st.one_of(st.builds(Point, x=near, y=near, z=near), points())
+    frame = st.sampled_from((world, world, world, 'tank', '', 'map'))
+    return st.builds(PoseStamped, header=st.builds(Header, frame_id=frame),
+                     pose=st.builds(Pose, position=position, orientation=quaternions()))
+
+
 # PointField datatype -> numpy dtype (1..8); 0, 9 and 42 are invalid on purpose.
 _NP = {1: 'i1', 2: 'u1', 3: 'i2', 4: 'u2', 5: 'i4', 6: 'u4', 7: 'f4', 8: 'f8'}
 _NAMES = ('x', 'y', 'z', 'vx', 'vy', 'vz', 'rgb', 'intensity')

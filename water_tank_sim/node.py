@@ -44,10 +44,15 @@ from .errors import ConfigError, InputError
 from .node_params import NODE_SPECS, parse_cloud_fields
 from .publish import Status, TickPublisher
 from .simulator import Simulator, block_refusal
+from .tickstats import TickStats
 
 NODE_SPEC_BY_NAME = {s.name: s for s in NODE_SPECS}
+# Each message or request of a kind is applied_<kind> or rejected_<kind> (step: rejected as
+# step_not_paused, or step_cancelled when the simulation is unpaused before its tick); the
+# cmd_vel_clamped, spawn_dropped and spawn_speed_clamped counts are outcomes of applied ones.
 REJECT_KINDS = ('orientation', 'cmd_vel', 'cmd_vel_clamped', 'pose_cmd', 'spawn', 'spawn_cloud',
-                'spawn_dropped', 'spawn_speed_clamped', 'parameter', 'step_not_paused')
+                'spawn_block', 'spawn_dropped', 'spawn_speed_clamped', 'parameter',
+                'step_not_paused', 'step_cancelled')
 APPLIED_KINDS = ('orientation', 'cmd_vel', 'pose_cmd', 'spawn', 'spawn_cloud', 'reset', 'pause',
                  'step', 'spawn_block')
 # Frame parameters: a TF frame name (RViz2 and Foxglove drop messages with an empty one).
@@ -218,6 +223,7 @@ class WaterTankNode(Node):
         notice = jitcache.cold_notice(self.sim.components)
         if notice:  # the first tick compiles: say so before it, once
             self.get_logger().info(notice)
+        self.tick_stats = TickStats(self.timer.timer_period_ns)
         self.get_logger().info(
             f'scene {self.cfg.scene}: {self.sim.state.n} particles, components '
             f'{", ".join(self.sim.components)}; {self.cfg.rate_hz:g} Hz x '
@@ -396,6 +402,7 @@ class WaterTankNode(Node):
                 self.timer.cancel()
                 self.destroy_timer(self.timer)
                 self.timer = self.create_timer(cfg.dt, self._tick)
+                self.tick_stats = TickStats(self.timer.timer_period_ns)
 
     def driver_reset_notice(self, changes: dict[str, Any]) -> None:
         """Log a rebuild caused by non-live parameters."""
@@ -513,8 +520,9 @@ class WaterTankNode(Node):
 
     def _set_paused(self, paused: bool) -> None:
         self.paused = paused
-        if not paused:
-            self._step_requests = 0  # steps asked for while paused do not wait for the next pause
+        if not paused:  # steps asked for while paused do not wait for the next pause
+            self.rejected['step_cancelled'] += self._step_requests
+            self._step_requests = 0
 
     def _srv_step(self, request: Any, response: Any) -> Any:
         if not self._pause_wanted:
@@ -530,7 +538,7 @@ class WaterTankNode(Node):
     def _srv_spawn_block(self, request: Any, response: Any) -> Any:
         plan = self.sim.block_plan()  # what the room there is now allows (no random draw)
         if plan.refused or plan.added == 0:
-            self._reject('spawn', plan.message() or 'spawn_block: no room')
+            self._reject('spawn_block', plan.message() or 'spawn_block: no room')
             response.success = False
             response.message = plan.message() or 'spawn_block: the tank has no room'
             return response
@@ -588,6 +596,20 @@ class WaterTankNode(Node):
 
     # ------------------------------------------------------------------ the tick
     def _tick(self) -> None:
+        clock = self.get_clock()
+        stats = self.tick_stats  # a new rate replaces it (and the timer) during the tick
+        stats.begin(clock.now().nanoseconds, self._next_call_ns(clock))
+        try:
+            self._tick_work()
+        finally:
+            stats.finish(clock.now().nanoseconds)
+
+    def _next_call_ns(self, clock: Any) -> int | None:
+        """When the timer calls next [ns, its clock], or None if it is cancelled."""
+        left = self.timer.time_until_next_call()
+        return None if left is None else clock.now().nanoseconds + left
+
+    def _tick_work(self) -> None:
         self._drain()
         applied = bool(self._queue)
         while self._queue:
@@ -658,7 +680,8 @@ class WaterTankNode(Node):
                  'realtime_advice': hint or '',
                  **{f'rejected_{k}': v for k, v in self.rejected.items()},
                  'rejected_total': sum(self.rejected.values()),
-                 **{f'applied_{k}': v for k, v in self.applied.items()}}
+                 **{f'applied_{k}': v for k, v in self.applied.items()},
+                 **self.tick_stats.values()}
         if self.foxglove is not None:  # client messages refused before decoding, and the rest
             extra.update({f'foxglove_{k}': v for k, v in self.foxglove.server.stats().items()})
         record_error = self._record_error
