@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 
 import msg_adapters as ma
+from water_tank_sim.commands import spawn_cloud_arrays
+from water_tank_sim.errors import InputError
 from water_tank_sim.simulator import SPAWN_MAX_SPEED, clamp_speeds
 
 TOPIC_KINDS = ('orientation', 'cmd_vel', 'pose_cmd', 'spawn', 'spawn_cloud')
@@ -73,12 +75,9 @@ def predict(kind: str, msg: Any, lim: Limits) -> dict[str, int]:
 
 
 def _predict_cloud(msg: Any) -> dict[str, int]:
-    cols = ma.cloud_to_arrays(msg, required=('x', 'y', 'z'))
-    pos = np.stack([cols['x'], cols['y'], cols['z']], axis=1)
-    vel = None
-    if all(k in cols for k in ('vx', 'vy', 'vz')):
-        vel = np.stack([cols['vx'], cols['vy'], cols['vz']], axis=1)
-    if not np.all(np.isfinite(pos)) or (vel is not None and not np.all(np.isfinite(vel))):
+    try:
+        _, vel = spawn_cloud_arrays(msg)
+    except InputError:
         return {'rejected': 1}
     clamped = 0 if vel is None else clamp_speeds(vel.astype(np.float64), SPAWN_MAX_SPEED)[1]
     return {'rejected': 0, 'spawn_speed_clamped': clamped}

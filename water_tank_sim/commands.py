@@ -1,4 +1,5 @@
-"""Tank command messages -> validated targets, one rule for the node and `water-tank view`."""
+"""Input messages -> validated simulator inputs, one rule for the node, `water-tank view`,
+re-simulation and the soak's predictions."""
 
 from __future__ import annotations
 
@@ -47,4 +48,28 @@ def pose_target(msg: Any, world_frame: str, driver: TankDriver,
     return pos, q, normalised
 
 
-__all__ = ['pose_target']
+def spawn_cloud_arrays(msg: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    """The particles of a ``spawn_cloud`` PointCloud2: positions (k, 3) [m, tank frame] and
+    velocities (k, 3) [m/s] when it has vx, vy, vz (else None).
+
+    Raises:
+        InputError: a malformed cloud, missing x/y/z, or a NaN or infinite value; the message
+            starts with 'spawn_cloud:'.
+    """
+    try:
+        cols = ma.cloud_to_arrays(msg, required=('x', 'y', 'z'))
+    except (ma.CloudError, ma.InputError) as exc:
+        text = str(exc)
+        if not text.startswith('spawn_cloud'):
+            text = f'spawn_cloud: {text}; cloud ignored'
+        raise InputError(text) from None
+    pos = np.stack([cols['x'], cols['y'], cols['z']], axis=1)
+    vel = None
+    if all(k in cols for k in ('vx', 'vy', 'vz')):
+        vel = np.stack([cols['vx'], cols['vy'], cols['vz']], axis=1)
+    if not np.all(np.isfinite(pos)) or (vel is not None and not np.all(np.isfinite(vel))):
+        raise InputError('spawn_cloud: NaN or inf in x/y/z/vx/vy/vz; cloud ignored')
+    return pos, vel
+
+
+__all__ = ['pose_target', 'spawn_cloud_arrays']

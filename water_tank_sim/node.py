@@ -19,7 +19,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
@@ -38,7 +37,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 import msg_adapters as ma
 
 from . import jitcache, live, realtime
-from .commands import pose_target
+from .commands import pose_target, spawn_cloud_arrays
 from .config import SPEC_BY_NAME, SPECS, Config, ParamSpec, coerce, make_config
 from .errors import ConfigError, InputError
 from .node_params import NODE_SPECS, parse_cloud_fields
@@ -482,19 +481,9 @@ class WaterTankNode(Node):
 
     def _on_spawn_cloud(self, msg: PointCloud2) -> None:
         try:
-            cols = ma.cloud_to_arrays(msg, required=('x', 'y', 'z'))
-            pos = np.stack([cols['x'], cols['y'], cols['z']], axis=1)
-            vel = None
-            if all(k in cols for k in ('vx', 'vy', 'vz')):
-                vel = np.stack([cols['vx'], cols['vy'], cols['vz']], axis=1)
-            if not np.all(np.isfinite(pos)) or (vel is not None and not np.all(np.isfinite(vel))):
-                msg_text = 'spawn_cloud: NaN or inf in x/y/z/vx/vy/vz; cloud ignored'
-                raise ma.InputError(msg_text)
-        except (ma.CloudError, ma.InputError) as exc:
-            text = str(exc)
-            if not text.startswith('spawn_cloud'):
-                text = f'spawn_cloud: {text}; cloud ignored'
-            self._reject('spawn_cloud', text)
+            pos, vel = spawn_cloud_arrays(msg)
+        except InputError as exc:
+            self._reject('spawn_cloud', str(exc))
             return
         self._enqueue('spawn_cloud', msg, lambda: self._report_spawn(self.sim.spawn(pos, vel)))
 

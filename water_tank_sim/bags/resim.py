@@ -22,6 +22,7 @@ import numpy as np
 import msg_adapters as ma
 
 from .. import outputs
+from ..commands import spawn_cloud_arrays
 from ..config import make_config
 from ..errors import ConfigError, InputError
 from ..node_params import parse_cloud_fields
@@ -103,12 +104,7 @@ def apply_input(sim: Simulator, kind: str, msg: Any) -> None:
     elif kind == 'spawn':
         sim.spawn_block(ma.point_from_msg(msg, 'spawn'))
     elif kind == 'spawn_cloud':
-        cols = ma.cloud_to_arrays(msg, required=('x', 'y', 'z'))
-        pos = np.stack([cols['x'], cols['y'], cols['z']], axis=1)
-        vel = None
-        if all(k in cols for k in ('vx', 'vy', 'vz')):
-            vel = np.stack([cols['vx'], cols['vy'], cols['vz']], axis=1)
-        sim.spawn(pos, vel)
+        sim.spawn(*spawn_cloud_arrays(msg))
     elif kind == 'spawn_block':
         sim.spawn_block()
     elif kind == 'reset':
