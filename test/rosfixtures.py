@@ -74,6 +74,24 @@ class NodeProcess:
         return self.proc.returncode
 
 
+def run_replay(ros: RosClient, domain: int, bag: Any, *args: str,
+               timeout: float = 60.0) -> str:
+    """Run `water-tank replay BAG ARGS...` on ``domain`` to its end while ``ros`` spins (its
+    subscribers collect what is played); returns what it printed, after asserting exit 0."""
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'water_tank_sim.cli', 'replay', str(bag), *args],
+        env=ros_env(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        ros.wait_for(lambda: proc.poll() is not None, timeout, 'replay to finish')
+        ros.spin(0.5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    out = proc.stdout.read()
+    assert proc.returncode == 0, out
+    return out
+
+
 def latched_qos() -> QoSProfile:
     return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)

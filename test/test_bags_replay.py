@@ -11,7 +11,7 @@ import pytest
 from geometry_msgs.msg import PoseStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosbags.rosbag2 import Reader
-from rosfixtures import ros_env
+from rosfixtures import ros_env, run_replay
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2
 
@@ -61,18 +61,8 @@ def test_replay_delivers_everything_in_order_on_time(ros, domain, bag, rate):
             (time.monotonic(), m)), qos)
     ros.node.create_subscription(Clock, '/clock', lambda m: got['/clock'].append(
         (time.monotonic(), m)), qos_profile_sensor_data)
-    proc = subprocess.Popen(
-        [sys.executable, '-m', 'water_tank_sim.cli', 'replay', str(bag), '--rate', str(rate),
-         '--topics', '/tank/pose', 'particles', '--clock', '--wait-for-subscribers', '20'],
-        env=ros_env(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        ros.wait_for(lambda: proc.poll() is not None, 60, 'replay to finish')
-        ros.spin(0.5)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    out = proc.stdout.read()
-    assert proc.returncode == 0, out
+    out = run_replay(ros, domain, bag, '--rate', str(rate), '--topics', '/tank/pose',
+                     'particles', '--clock', '--wait-for-subscribers', '20')
     assert 'replay: 240 messages published' in out
     for topic in ('/tank/pose', '/particles'):
         recorded = _recorded(bag, topic)

@@ -7,15 +7,13 @@ from __future__ import annotations
 import math
 import os
 import signal
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2 import Reader
-from rosfixtures import NodeProcess, RosClient, ros_env
+from rosfixtures import NodeProcess, RosClient, run_replay
 from std_msgs.msg import Float64MultiArray
 
 from water_tank_sim import cli
@@ -129,18 +127,8 @@ def test_replay_publishes_the_new_topics(bag, ros, domain):
     got = {'/tank/wrench': ros.subscribe('/tank/wrench', WrenchStamped, qos),
            '/tank/gauges': ros.subscribe('/tank/gauges', Float64MultiArray, qos),
            '/tank/pose_cmd': ros.subscribe('/tank/pose_cmd', PoseStamped, qos)}
-    proc = subprocess.Popen(
-        [sys.executable, '-m', 'water_tank_sim.cli', 'replay', str(bag), '--rate', '4',
-         '--topics', *NEW, '--wait-for-subscribers', '20'],
-        env=ros_env(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        ros.wait_for(lambda: proc.poll() is not None, 60, 'replay to finish')
-        ros.spin(0.5)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    out = proc.stdout.read()
-    assert proc.returncode == 0, out
+    out = run_replay(ros, domain, bag, '--rate', '4', '--topics', *NEW,
+                     '--wait-for-subscribers', '20')
     recorded = {topic: [m for _, m in _messages(bag, topic)] for topic in NEW}
     assert f'replay: {sum(map(len, recorded.values()))} messages published' in out
     w_rec = [(m.wrench.force.z, m.wrench.torque.y) for m in recorded['/tank/wrench']]
