@@ -153,11 +153,15 @@ def ring_first_mode(ros, rec: GaugeRecorder) -> None:
 
 def first_mode_fit(rec: GaugeRecorder, start: int) -> dict[str, float]:
     """Fit the first mode's amplitude over FIT_TICKS messages from ``start``, in sim time
-    counted in ticks (checked against /clock: no message lost)."""
+    counted in ticks (checked against /clock: no message lost).
+
+    The check is one-sided: a lost gauges message makes /clock advance more than the messages
+    count, while a backlog of gauges messages in this client (a busy host) only makes it
+    advance less, since /clock (best effort, depth 1) is read at its newest."""
     h = np.array(rec.heights[start:start + FIT_TICKS])
     t = np.arange(len(h)) / RATE
     span = (rec.clock[start + FIT_TICKS - 1] - rec.clock[start]) * RATE
-    assert abs(span - (FIT_TICKS - 1)) <= 3, f'{FIT_TICKS} gauges messages span {span:.1f} ticks'
+    assert span <= FIT_TICKS - 1 + 3, f'{FIT_TICKS} gauges messages span {span:.1f} ticks'
     return sloshing.fit_damped_cosine(t, sloshing.first_mode_amplitude(h),
                                       sloshing.first_mode_omega(LENGTH, DEPTH, G))
 
