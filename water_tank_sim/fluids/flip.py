@@ -10,7 +10,8 @@
 #      affine matrices live in tank axes: turned in the same pass, only when the tank turns,
 #      C = D^T C D)
 #   2. P2G, trilinear weights w_ip, APIC: u_f = sum_p w_fp (u_p + C_p (x_f - x_p)) / sum w_fp
-#      (serial scatter: deterministic)                                   Jiang 2015, Eq. (9)
+#      (Jiang 2015, Eq. (9)), by slabs of x columns in parallel, each face's terms in one
+#      order set by the particles (transfers.py: the same bits on any number of threads)
 #   3. u += g dt on every face that holds fluid (g in tank axes)
 #   4. a level set from the particles' trilinear weight at the cell centres over its rest
 #      value rho_c (density_level_set: the distance to a flat surface with that weight):
@@ -58,220 +59,52 @@ import numpy as np
 from ..errors import ConfigError
 from ..walls import clamp_inside
 from .base import FluidModel
+from .macgrid import Faces, Grid, Motion
+from .transfers import (SLABS, Bins, Particles, Pose, Transfer, bin_slabs, g2p_advect, p2g_slabs,
+                        to_tank)
 
 if TYPE_CHECKING:
     from .context import FluidContext
 
 NO_CLEAR = np.empty(0)  # clamp_inside records no clearances here
+NO_OLD = np.empty((0, 0, 0))  # face_velocity keeps no copy (APIC)
 THETA_MIN = 1e-3     # ghost fluid: smallest surface fraction (a floor against 1 / 0; a larger one
 # puts the surface of a cell whose centre lies on it above the centre but beside it at the
 # centre, and that inconsistency drives currents of ~ 2 g dt THETA_MIN along the surface)
 EXTRAPOLATE_LAYERS = 2  # face layers the velocity is extended into the air
+# Cells beyond the particles' own that the face passes after the pressure solve cover. G2P
+# reads the nodes next to a particle's cell and, at the RK2 midpoint, at most a cell further
+# (the CFL number 2); each extension layer reads one layer beyond the one it writes. Faces
+# further out keep their P2G value and are never read.
+REGION_MARGIN = EXTRAPOLATE_LAYERS + 2
 MIC_TUNING = 0.97    # modified incomplete Cholesky (Bridson Sec. 5.2)
 MIC_SAFETY = 0.25
 PCG_TOL = 1e-6       # relative residual (max norm) of the pressure solve
 PCG_MAX_ITER = 400
-BLOCK = 256          # particles a parallel task takes in the particle passes
 # Cells below which the grid passes (level set, drift target, extrapolation) run on one
 # thread: on a small grid the second thread's wake-up after the serial pressure solve and
 # P2G costs more than its half of the work (same bits either way).
 GRID_PARALLEL_MIN = 40_000
 
 
-class Grid(NamedTuple):
-    """The substep's MAC grid: cell sizes h (3,) [m]; the box's low corner lo (3,) [m, tank
-    frame]; cell counts dims (3,) int64."""
-
-    h: np.ndarray
-    lo: np.ndarray
-    dims: np.ndarray
-
-
-class Faces(NamedTuple):
-    """MAC face velocities [m/s, tank axes]: u (nx+1, ny, nz), v (nx, ny+1, nz),
-    w (nx, ny, nz+1)."""
-
-    u: np.ndarray
-    v: np.ndarray
-    w: np.ndarray
-
-
-class Motion(NamedTuple):
-    """The tank's rigid motion in tank axes: velocity (3,) [m/s] of the origin, omega (3,)
-    [rad/s]; the wall faces move at velocity + omega x p (p [m, tank frame])."""
-
-    velocity: np.ndarray
-    omega: np.ndarray
-
-
-# ----------------------------------------------------------------------------- stencils
-@nb.njit(cache=True, inline='always')
-def _axis(x, h, shift, count):
-    """Trilinear stencil along one axis: nodes at (i + shift) h, i in [0, count).
-
-    Returns (i0, i1, f, live): the two nodes, the weight f of i1 (1 - f of i0) and whether the
-    weight varies with x (False where x lies beyond the outermost node: clamped).
-    """
-    g = x / h - shift
-    if count < 2:
-        return 0, 0, 0.0, False
-    if g <= 0.0:
-        return 0, 1, 0.0, False
-    if g >= count - 1:
-        return count - 2, count - 1, 1.0, False
-    i0 = int(math.floor(g))
-    return i0, i0 + 1, g - i0, True
-
-
-@nb.njit(cache=True, inline='always')
-def _shift(a, b):
-    """Stagger of component a's nodes along axis b: faces sit on whole cells along their own
-    axis, centres elsewhere (a = 3: cell centres)."""
-    return 0.0 if a == b else 0.5
-
-
-@nb.njit(cache=True)
-def p2g(p, vel, cmat, n, grid, a, mom, wsum):
-    """Scatter component a of the particles' APIC velocity to its faces (serial).
-
-    Args:
-        p (cap, 3) [m, from grid.lo, tank axes]; vel (cap, 3) [m/s, tank axes];
-        cmat (cap, 3, 3) [1/s, tank axes]: APIC affine matrix (row a: grad of component a);
-        grid: Grid; a: component (0, 1, 2); mom, wsum: the component's face arrays, out.
-    """
-    h = (grid.h[0], grid.h[1], grid.h[2])  # values: see sample
-    mom[:] = 0.0
-    wsum[:] = 0.0
-    dims = mom.shape
-    sx = _shift(a, 0)
-    sy = _shift(a, 1)
-    sz = _shift(a, 2)
-    for q in range(n):
-        px = p[q, 0]
-        py = p[q, 1]
-        pz = p[q, 2]
-        i0, i1, fx, _ = _axis(px, h[0], sx, dims[0])
-        j0, j1, fy, _ = _axis(py, h[1], sy, dims[1])
-        k0, k1, fz, _ = _axis(pz, h[2], sz, dims[2])
-        ua = vel[q, a]
-        c0 = cmat[q, a, 0]
-        c1 = cmat[q, a, 1]
-        c2 = cmat[q, a, 2]
-        for di in range(2):
-            ii = i1 if di else i0
-            wx = fx if di else 1.0 - fx
-            ox = (ii + sx) * h[0] - px
-            for dj in range(2):
-                jj = j1 if dj else j0
-                wy = fy if dj else 1.0 - fy
-                oy = (jj + sy) * h[1] - py
-                for dk in range(2):
-                    kk = k1 if dk else k0
-                    wz = fz if dk else 1.0 - fz
-                    oz = (kk + sz) * h[2] - pz
-                    wt = wx * wy * wz
-                    mom[ii, jj, kk] += wt * (ua + c0 * ox + c1 * oy + c2 * oz)
-                    wsum[ii, jj, kk] += wt
-
-
 @nb.njit(cache=True, parallel=True)
-def p2g_all(p, vel, cmat, n, grid, faces, wsum, weights):
-    """The three components' p2g and the cell-centre weights (cell_weights), one task each:
-    every task scatters serially in particle order into its own arrays (deterministic)."""
-    # arrays bound to locals: prange drops stores made through a named tuple's attribute
-    fu = faces.u
-    fv = faces.v
-    fw = faces.w
-    wu = wsum.u
-    wv = wsum.v
-    ww = wsum.w
-    for task in nb.prange(4):
-        if task == 0:
-            p2g(p, vel, cmat, n, grid, 0, fu, wu)
-        elif task == 1:
-            p2g(p, vel, cmat, n, grid, 1, fv, wv)
-        elif task == 2:
-            p2g(p, vel, cmat, n, grid, 2, fw, ww)
-        else:
-            cell_weights(p, n, grid, weights)
-
-
-@nb.njit(cache=True)
-def normalise(mom, wsum):
-    """mom / wsum where a face received weight (else 0): the face velocity, in place."""
-    flat_m = mom.ravel()
-    flat_w = wsum.ravel()
-    for i in range(flat_m.shape[0]):
-        flat_m[i] = flat_m[i] / flat_w[i] if flat_w[i] > 0.0 else 0.0
-
-
-@nb.njit(cache=True, inline='always')
-def sample(field, a, h, px, py, pz):
-    """Trilinear value of component a's face array at (px, py, pz) [m, from grid.lo] and its
-    gradient [1/s] (zero along an axis where the stencil is clamped); h the cell sizes [m], a
-    tuple in the particle loops (values, not memory the loop's stores might alias, so the
-    compiler keeps them in registers)."""
-    dims = field.shape
-    i0, i1, fx, lx = _axis(px, h[0], _shift(a, 0), dims[0])
-    j0, j1, fy, ly = _axis(py, h[1], _shift(a, 1), dims[1])
-    k0, k1, fz, lz = _axis(pz, h[2], _shift(a, 2), dims[2])
-    val = 0.0
-    gx = 0.0
-    gy = 0.0
-    gz = 0.0
-    for di in range(2):
-        ii = i1 if di else i0
-        wx = fx if di else 1.0 - fx
-        dwx = (1.0 if di else -1.0) / h[0] if lx else 0.0
-        for dj in range(2):
-            jj = j1 if dj else j0
-            wy = fy if dj else 1.0 - fy
-            dwy = (1.0 if dj else -1.0) / h[1] if ly else 0.0
-            for dk in range(2):
-                kk = k1 if dk else k0
-                wz = fz if dk else 1.0 - fz
-                dwz = (1.0 if dk else -1.0) / h[2] if lz else 0.0
-                f = field[ii, jj, kk]
-                val += wx * wy * wz * f
-                gx += dwx * wy * wz * f
-                gy += wx * dwy * wz * f
-                gz += wx * wy * dwz * f
-    return val, gx, gy, gz
-
-
-@nb.njit(cache=True, inline='always')
-def sample_velocity(fu, fv, fw, h, px, py, pz):
-    """The face velocity [m/s, tank axes] at a point [m, from grid.lo] (fu, fv, fw: the
-    three components' face arrays)."""
-    u = sample(fu, 0, h, px, py, pz)[0]
-    v = sample(fv, 1, h, px, py, pz)[0]
-    w = sample(fw, 2, h, px, py, pz)[0]
-    return u, v, w
+def face_velocity(mom, wsum, g_dt, old):
+    """One component's face velocity after P2G, in place: mom / wsum where a face received
+    weight (else 0), copied into ``old`` (FLIP's faces before the forces; an empty array: no
+    copy), then g_dt [m/s] (gravity over the substep, along this component) added to it."""
+    nx, ny, nz = mom.shape
+    keep = old.shape == mom.shape
+    for i in nb.prange(nx):
+        for j in range(ny):
+            for k in range(nz):
+                w = wsum[i, j, k]
+                u = mom[i, j, k] / w if w > 0.0 else 0.0
+                if keep:
+                    old[i, j, k] = u
+                mom[i, j, k] = u + g_dt if w > 0.0 else u
 
 
 # ----------------------------------------------------------------------------- cells
-@nb.njit(cache=True)
-def cell_weights(p, n, grid, out):
-    """Sum of the particles' trilinear weights at each cell centre (serial; out (nx, ny, nz))."""
-    h = (grid.h[0], grid.h[1], grid.h[2])  # values: see sample
-    out[:] = 0.0
-    dims = out.shape
-    for q in range(n):
-        i0, i1, fx, _ = _axis(p[q, 0], h[0], 0.5, dims[0])
-        j0, j1, fy, _ = _axis(p[q, 1], h[1], 0.5, dims[1])
-        k0, k1, fz, _ = _axis(p[q, 2], h[2], 0.5, dims[2])
-        for di in range(2):
-            ii = i1 if di else i0
-            wx = fx if di else 1.0 - fx
-            for dj in range(2):
-                jj = j1 if dj else j0
-                wy = fy if dj else 1.0 - fy
-                for dk in range(2):
-                    kk = k1 if dk else k0
-                    wz = fz if dk else 1.0 - fz
-                    out[ii, jj, kk] += wx * wy * wz
-
-
 @nb.njit(cache=True, parallel=True)
 def density_level_set(weights, rest, h, dens, phi):
     """dens = weights / rest (the particles' trilinear weight at each cell centre over its
@@ -363,16 +196,6 @@ def wall_faces(faces, grid, motion):
                 px = lo[0] + (i + 0.5) * h[0]
                 py = lo[1] + (j + 0.5) * h[1]
                 w[i, j, k] = vel[2] + om[0] * py - om[1] * px
-
-
-@nb.njit(cache=True)
-def add_gravity(field, wsum, g_dt):
-    """field += g_dt on every face that received fluid weight."""
-    f = field.ravel()
-    ws = wsum.ravel()
-    for i in range(f.shape[0]):
-        if ws[i] > 0.0:
-            f[i] += g_dt
 
 
 # ----------------------------------------------------------------------------- pressure
@@ -607,22 +430,33 @@ def solve_pressure(phi, grid, cells, rhs, q, diag, off, work):
     return its, m
 
 
-@nb.njit(cache=True)
-def subtract_gradient(faces, grid, phi, q, valid):
-    """u -= grad q on every face next to a fluid cell (ghost fluid at the surface); marks in
-    valid (a tuple of uint8 arrays, one per component, shaped as ``faces``) the faces whose
-    velocity is now defined: those next to fluid and the walls."""
-    h = grid.h
-    nx, ny, nz = phi.shape
+@nb.njit(cache=True, inline='always')
+def _span(box, a, b):
+    """The index range along axis b of component a's faces (a = 3: cells) in the region box
+    ((2, 3) int64: its first and last cell per axis): one more along the component's own
+    axis."""
+    return box[0, b], box[1, b] + (2 if a == b else 1)
+
+
+@nb.njit(cache=True, parallel=True)
+def subtract_gradient(faces, grid, phi, q, valid, box):
+    """u -= grad q on every face next to a fluid cell (ghost fluid at the surface) within the
+    region box (see _span); marks in valid (a tuple of uint8 arrays, one per component, shaped
+    as ``faces``) the faces whose velocity is now defined: those next to fluid and the walls.
+    A face reads its two cells and writes itself: the planes run in parallel."""
+    h = (grid.h[0], grid.h[1], grid.h[2])
     for a in range(3):
         field = faces.u if a == 0 else (faces.v if a == 1 else faces.w)
         ok = valid[a]
-        dims = field.shape
-        for i in range(dims[0]):
-            for j in range(dims[1]):
-                for k in range(dims[2]):
+        last = field.shape[a] - 1
+        i0, i1 = _span(box, a, 0)
+        j0, j1 = _span(box, a, 1)
+        k0, k1 = _span(box, a, 2)
+        for i in nb.prange(i0, i1):
+            for j in range(j0, j1):
+                for k in range(k0, k1):
                     idx = (i, j, k)[a]
-                    if idx == 0 or idx == dims[a] - 1:
+                    if idx == 0 or idx == last:
                         ok[i, j, k] = 1  # a wall face: its velocity is the wall's
                         continue
                     bi = i - (1 if a == 0 else 0)
@@ -645,12 +479,14 @@ def subtract_gradient(faces, grid, phi, q, valid):
 
 
 @nb.njit(cache=True)
-def _extend_plane(field, ok, i, mark):
-    """One layer of extrapolate on the face plane i: an unmarked face next to marked ones
-    (6-neighbours) takes their mean; mark records the faces it defined."""
+def _extend_plane(field, ok, i, mark, box_jk):
+    """One layer of extrapolate on the face plane i within rows j0..j1 - 1, k0..k1 - 1
+    (box_jk): an unmarked face next to marked ones (6-neighbours) takes their mean; mark
+    records the faces it defined."""
     nx, ny, nz = field.shape
-    for j in range(ny):
-        for k in range(nz):
+    j0, j1, k0, k1 = box_jk
+    for j in range(j0, j1):
+        for k in range(k0, k1):
             if ok[i, j, k]:
                 continue
             acc = 0.0
@@ -679,209 +515,83 @@ def _extend_plane(field, ok, i, mark):
 
 
 @nb.njit(cache=True, parallel=True)
-def extrapolate(field, ok, layers, scratch):
-    """Extend the face velocities marked ok into the others, ``layers`` times: an unmarked
-    face next to marked ones (6-neighbours, same component) takes their mean. A layer reads
-    only marked faces and writes only unmarked ones, so its planes run in parallel (same
-    bits on any number of threads)."""
-    nx = field.shape[0]
+def extrapolate(field, ok, layers, scratch, box, axis):
+    """Extend the face velocities marked ok into the others within the region box (component
+    ``axis``'s faces, see _span), ``layers`` times: an unmarked face next to marked ones
+    (6-neighbours, same component) takes their mean. A layer reads only marked faces and
+    writes only unmarked ones, so its planes run in parallel (same bits on any number of
+    threads)."""
+    i0, i1 = _span(box, axis, 0)
+    j0, j1 = _span(box, axis, 1)
+    k0, k1 = _span(box, axis, 2)
     for _ in range(layers):
-        scratch[:] = ok
-        for i in nb.prange(nx):
-            _extend_plane(field, ok, i, scratch)
-        ok[:] = scratch
+        for i in nb.prange(i0, i1):
+            scratch[i, j0:j1, k0:k1] = ok[i, j0:j1, k0:k1]
+        for i in nb.prange(i0, i1):
+            _extend_plane(field, ok, i, scratch, (j0, j1, k0, k1))
+        for i in nb.prange(i0, i1):
+            ok[i, j0:j1, k0:k1] = scratch[i, j0:j1, k0:k1]
 
 
-@nb.njit(cache=True)
-def ballistic_faces(ok, wsum, axis, near):
-    """Mark as ok the faces that hold particle weight more than one face layer from the ok
-    faces next to fluid (6-neighbours, same component; the wall faces, first and last along
-    ``axis``, do not count): spray and droplets keep their P2G velocity plus gravity, where
-    the faces just above the water take its extension. near: scratch."""
+@nb.njit(cache=True, inline='always')
+def _inner_ok(ok, i, j, k, axis, last):
+    """ok[i, j, k], a wall face (first or last along axis) not counted."""
+    w = (i, j, k)[axis]
+    return ok[i, j, k] and w != 0 and w != last
+
+
+@nb.njit(cache=True, parallel=True)
+def ballistic_faces(ok, wsum, axis, near, box):
+    """Mark as ok the faces (within the region box, see _span) that hold particle weight more
+    than one face layer from the ok faces next to fluid (6-neighbours, same component; the
+    wall faces, first and last along ``axis``, do not count): spray and droplets keep their
+    P2G velocity plus gravity, where the faces just above the water take its extension.
+    near: scratch. Two gathers (near, then ok), each a face's own: parallel planes."""
     nx, ny, nz = ok.shape
     last = ok.shape[axis] - 1
-    near[:] = 0
-    for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
-                w = (i, j, k)[axis]
-                if not ok[i, j, k] or w == 0 or w == last:
-                    continue
-                for di in range(max(i - 1, 0), min(i + 2, nx)):
-                    near[di, j, k] = 1
-                for dj in range(max(j - 1, 0), min(j + 2, ny)):
-                    near[i, dj, k] = 1
-                for dk in range(max(k - 1, 0), min(k + 2, nz)):
-                    near[i, j, dk] = 1
-    for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
+    i0, i1 = _span(box, axis, 0)
+    j0, j1 = _span(box, axis, 1)
+    k0, k1 = _span(box, axis, 2)
+    for i in nb.prange(i0, i1):
+        for j in range(j0, j1):
+            for k in range(k0, k1):
+                hit = _inner_ok(ok, i, j, k, axis, last)
+                if not hit and i > 0:
+                    hit = _inner_ok(ok, i - 1, j, k, axis, last)
+                if not hit and i + 1 < nx:
+                    hit = _inner_ok(ok, i + 1, j, k, axis, last)
+                if not hit and j > 0:
+                    hit = _inner_ok(ok, i, j - 1, k, axis, last)
+                if not hit and j + 1 < ny:
+                    hit = _inner_ok(ok, i, j + 1, k, axis, last)
+                if not hit and k > 0:
+                    hit = _inner_ok(ok, i, j, k - 1, axis, last)
+                if not hit and k + 1 < nz:
+                    hit = _inner_ok(ok, i, j, k + 1, axis, last)
+                near[i, j, k] = 1 if hit else 0
+    for i in nb.prange(i0, i1):
+        for j in range(j0, j1):
+            for k in range(k0, k1):
                 if wsum[i, j, k] > 0.0 and not near[i, j, k]:
                     ok[i, j, k] = 1
 
 
-# ----------------------------------------------------------------------------- particles
-@nb.njit(cache=True, inline='always')
-def _rotate_affine(cmat, q, r):
-    """C = r^T C r for particle q, in place (r = D: from one pose's tank axes to the next's)."""
-    # t = C r, then r^T t, through scalars (no allocation per particle)
-    t00 = cmat[q, 0, 0] * r[0, 0] + cmat[q, 0, 1] * r[1, 0] + cmat[q, 0, 2] * r[2, 0]
-    t01 = cmat[q, 0, 0] * r[0, 1] + cmat[q, 0, 1] * r[1, 1] + cmat[q, 0, 2] * r[2, 1]
-    t02 = cmat[q, 0, 0] * r[0, 2] + cmat[q, 0, 1] * r[1, 2] + cmat[q, 0, 2] * r[2, 2]
-    t10 = cmat[q, 1, 0] * r[0, 0] + cmat[q, 1, 1] * r[1, 0] + cmat[q, 1, 2] * r[2, 0]
-    t11 = cmat[q, 1, 0] * r[0, 1] + cmat[q, 1, 1] * r[1, 1] + cmat[q, 1, 2] * r[2, 1]
-    t12 = cmat[q, 1, 0] * r[0, 2] + cmat[q, 1, 1] * r[1, 2] + cmat[q, 1, 2] * r[2, 2]
-    t20 = cmat[q, 2, 0] * r[0, 0] + cmat[q, 2, 1] * r[1, 0] + cmat[q, 2, 2] * r[2, 0]
-    t21 = cmat[q, 2, 0] * r[0, 1] + cmat[q, 2, 1] * r[1, 1] + cmat[q, 2, 2] * r[2, 1]
-    t22 = cmat[q, 2, 0] * r[0, 2] + cmat[q, 2, 1] * r[1, 2] + cmat[q, 2, 2] * r[2, 2]
-    for a in range(3):
-        cmat[q, a, 0] = r[0, a] * t00 + r[1, a] * t10 + r[2, a] * t20
-        cmat[q, a, 1] = r[0, a] * t01 + r[1, a] * t11 + r[2, a] * t21
-        cmat[q, a, 2] = r[0, a] * t02 + r[1, a] * t12 + r[2, a] * t22
-
-
-class Pose(NamedTuple):
-    """The grid's pose: rot (3, 3) tank -> world and origin (3,) [m, world] its low corner,
-    c + R lo."""
-
-    rot: np.ndarray
-    origin: np.ndarray
-
-
-@nb.njit(cache=True, parallel=True)
-def to_tank(x, v, n, pose, p, u, cmat, d, turned):
-    """p = R^T (x - c) - lo and u = R^T v (the particles in the grid's frame); where the tank
-    has turned (``turned``), the affine matrices from the tank axes of the last pose to this
-    one's in the same pass, C = D^T C D (d = D = R_old^T R_new)."""
-    rot = pose.rot
-    origin = pose.origin
-    for q in nb.prange(n):
-        dx = x[q, 0] - origin[0]
-        dy = x[q, 1] - origin[1]
-        dz = x[q, 2] - origin[2]
-        for a in range(3):
-            p[q, a] = rot[0, a] * dx + rot[1, a] * dy + rot[2, a] * dz
-            u[q, a] = rot[0, a] * v[q, 0] + rot[1, a] * v[q, 1] + rot[2, a] * v[q, 2]
-        if turned:
-            _rotate_affine(cmat, q, d)
-
-
-class Transfer(NamedTuple):
-    """G2P inputs: the projected faces, the faces before the pressure and gravity (FLIP),
-    the FLIP fraction (0: APIC), the cells' pressure [Pa] and density [kg/m^3]."""
-
-    new: Faces
-    old: Faces
-    blend: float
-    pres: np.ndarray
-    dens: np.ndarray
-
-
-class Particles(NamedTuple):
-    """G2P outputs, world frame: x (cap, 3) [m], v (cap, 3) [m/s], pressure (cap,) [Pa], rho
-    (cap,) [kg/m^3] (each particle's cell, nearest centre)."""
-
-    x: np.ndarray
-    v: np.ndarray
-    pressure: np.ndarray
-    rho: np.ndarray
-
-
 @nb.njit(cache=True)
-def _g2p_block(first, last, parts, fields, cells, pose, out, dt):
-    """g2p_advect for the particles first .. last - 1 (serial); parts (p, u, cmat); fields
-    (h, new, old, blend): the cell sizes, the (u, v, w) face arrays after and before the
-    projection, the FLIP fraction; cells (pressure, density) per cell; pose (rot, origin);
-    out (x, v, pressure, rho)."""
-    p, u, cmat = parts
-    hs, new, old, blend = fields
-    nu, nv, nw = new
-    ou, ov, ow = old
-    pres, dens = cells
-    rot, origin = pose
-    x, v, pressure, rho = out
-    h = (hs[0], hs[1], hs[2])  # values: see sample
-    r00, r01, r02 = rot[0, 0], rot[0, 1], rot[0, 2]
-    r10, r11, r12 = rot[1, 0], rot[1, 1], rot[1, 2]
-    r20, r21, r22 = rot[2, 0], rot[2, 1], rot[2, 2]
-    o0, o1, o2 = origin[0], origin[1], origin[2]
-    nx, ny, nz = pres.shape
-    for q in range(first, last):
-        px = p[q, 0]
-        py = p[q, 1]
-        pz = p[q, 2]
-        ux, gux, guy, guz = sample(nu, 0, h, px, py, pz)
-        uy, gvx, gvy, gvz = sample(nv, 1, h, px, py, pz)
-        uz, gwx, gwy, gwz = sample(nw, 2, h, px, py, pz)
-        if blend > 0.0:
-            pu, pv, pw = sample_velocity(ou, ov, ow, h, px, py, pz)
-            u[q, 0] = blend * (u[q, 0] + ux - pu) + (1.0 - blend) * ux
-            u[q, 1] = blend * (u[q, 1] + uy - pv) + (1.0 - blend) * uy
-            u[q, 2] = blend * (u[q, 2] + uz - pw) + (1.0 - blend) * uz
-            for a in range(3):
-                for b in range(3):
-                    cmat[q, a, b] = 0.0
-        else:
-            u[q, 0] = ux
-            u[q, 1] = uy
-            u[q, 2] = uz
-            cmat[q, 0, 0] = gux
-            cmat[q, 0, 1] = guy
-            cmat[q, 0, 2] = guz
-            cmat[q, 1, 0] = gvx
-            cmat[q, 1, 1] = gvy
-            cmat[q, 1, 2] = gvz
-            cmat[q, 2, 0] = gwx
-            cmat[q, 2, 1] = gwy
-            cmat[q, 2, 2] = gwz
-        # RK2 (midpoint) through the grid velocity; its first stage is the value just sampled
-        mx = px + 0.5 * dt * ux
-        my = py + 0.5 * dt * uy
-        mz = pz + 0.5 * dt * uz
-        ux, uy, uz = sample_velocity(nu, nv, nw, h, mx, my, mz)
-        px = px + dt * ux
-        py = py + dt * uy
-        pz = pz + dt * uz
-        p[q, 0] = px
-        p[q, 1] = py
-        p[q, 2] = pz
-        i = min(max(int(px / h[0]), 0), nx - 1)
-        j = min(max(int(py / h[1]), 0), ny - 1)
-        k = min(max(int(pz / h[2]), 0), nz - 1)
-        pressure[q] = pres[i, j, k]
-        rho[q] = dens[i, j, k]
-        x[q, 0] = o0 + r00 * px + r01 * py + r02 * pz
-        x[q, 1] = o1 + r10 * px + r11 * py + r12 * pz
-        x[q, 2] = o2 + r20 * px + r21 * py + r22 * pz
-        vx = u[q, 0]
-        vy = u[q, 1]
-        vz = u[q, 2]
-        v[q, 0] = r00 * vx + r01 * vy + r02 * vz
-        v[q, 1] = r10 * vx + r11 * vy + r12 * vz
-        v[q, 2] = r20 * vx + r21 * vy + r22 * vz
-
-
-@nb.njit(cache=True, parallel=True)
-def g2p_advect(p, u, cmat, n, grid, tr, dt, pose, out):
-    """G2P (APIC or FLIP blend) into u and cmat, p advanced by RK2 through tr.new, then the
-    particles back to the world (out: Particles; cmat stays in tank axes).
-
-    p (cap, 3) [m, from grid.lo], u (cap, 3) [m/s], cmat (cap, 3, 3) [1/s], tank axes in.
-    Blocks of BLOCK particles in parallel: a particle's result is its own (same bits on any
-    number of threads); the loop body lives in _g2p_block because a parallel loop around it
-    took Numba minutes to compile.
-    """
-    # plain arrays and tuples of them: a parallel loop takes no named tuples
-    h = grid.h
-    new = (tr.new.u, tr.new.v, tr.new.w)
-    old = (tr.old.u, tr.old.v, tr.old.w)
-    blend = tr.blend
-    cells = (tr.pres, tr.dens)
-    frame = (pose.rot, pose.origin)
-    dest = (out.x, out.v, out.pressure, out.rho)
-    for b in nb.prange((n + BLOCK - 1) // BLOCK):
-        _g2p_block(b * BLOCK, min(n, (b + 1) * BLOCK), (p, u, cmat), (h, new, old, blend),
-                   cells, frame, dest, dt)
+def excess_density(phi, dens):
+    """(mean, max) over the fluid cells (phi < 0) of the density excess max(dens - 1, 0)
+    (dens: over rest); (0, 0) without fluid."""
+    acc = 0.0
+    top = 0.0
+    m = 0
+    flat_p = phi.ravel()
+    flat_d = dens.ravel()
+    for i in range(flat_p.shape[0]):
+        if flat_p[i] < 0.0:
+            e = max(flat_d[i] - 1.0, 0.0)
+            acc += e
+            top = max(top, e)
+            m += 1
+    return (acc / m, top) if m else (0.0, 0.0)
 
 
 # ----------------------------------------------------------------------------- model
@@ -930,8 +640,17 @@ class FLIP(FluidModel):
         size = self.hi - self.lo
         target = ctx.cfg.flip_cell_ratio * self.spacing
         dims = np.maximum(1, np.round(size / target)).astype(np.int64)
+        if dims.min() < 2:
+            msg = (f'flip: the MAC grid needs at least 2 cells along each axis; this tank '
+                   f'({size[0]:g} x {size[1]:g} x {size[2]:g} m) gives {dims.tolist()} cells of '
+                   f'{target:g} m: use smaller particles or a larger tank')
+            raise ConfigError(msg)
         self.grid = Grid(size / dims, self.lo.copy(), dims)
         nx, ny, nz = (int(d) for d in dims)
+        self.bins = Bins(np.zeros(cap, np.int64), np.zeros(SLABS + 1, np.int64),
+                         np.zeros((2, 3), np.int64), np.zeros(cap, np.int64),
+                         np.zeros(nx + 1, np.int64))
+        self.region = np.zeros((2, 3), np.int64)
         self.p = np.zeros((cap, 3))      # [m, from grid.lo, tank axes]
         self.u = np.zeros((cap, 3))      # [m/s, tank axes]
         # APIC affine velocity [1/s] in the tank axes of _affine_rot (tank -> world), kept
@@ -990,6 +709,19 @@ class FLIP(FluidModel):
         self._affine_rot = np.array(rot, dtype=np.float64)
         return pose
 
+    def region_box(self) -> np.ndarray:
+        """The cells the face passes after the pressure solve cover [first, last per axis]:
+        the particles' cells (bins.box) and REGION_MARGIN more each way, within the grid."""
+        dims = self.grid.dims
+        box = self.bins.box
+        if box[1, 0] < 0:  # no particles
+            self.region[0] = 0
+            self.region[1] = dims - 1
+        else:
+            np.maximum(box[0] - REGION_MARGIN, 0, out=self.region[0])
+            np.minimum(box[1] + REGION_MARGIN, dims - 1, out=self.region[1])
+        return self.region
+
     def _substep(self, dt: float) -> None:
         st, tk, cfg = self.ctx.state, self.ctx.tank, self.ctx.cfg
         n = st.n
@@ -1003,18 +735,20 @@ class FLIP(FluidModel):
             self._affine_n = n
         with self.ctx.timer('transfer'):
             pose = self.to_grid_frame(rot, origin, n)
-            p2g_all(self.p, self.u, self.cmat, n, grid, self.faces, self.wsum, self.weights)
+            slabs = bin_slabs(self.p, n, grid, self.bins)
+            box = self.region_box()
+            p2g_slabs((self.p, self.u, self.cmat), grid, self.bins, slabs, self.faces, self.wsum,
+                      self.weights)
+            blend = float(cfg.flip_blend)
+            g_t = rot.T @ np.array([0.0, 0.0, self._gz()])
             for a in range(3):
-                normalise(self.faces[a], self.wsum[a])
-                self.old[a][...] = self.faces[a]
+                face_velocity(self.faces[a], self.wsum[a], float(g_t[a] * dt),
+                              self.old[a] if blend > 0.0 else NO_OLD)
                 # defined after the projection: the faces next to fluid (and the walls); the
                 # ones a layer from them are extended (not left at P2G + gravity, which made
                 # the top layer fall where the surface lies on a cell centre), those farther
                 # with particle weight keep it (ballistic_faces)
                 self.valid[a][...] = 0
-            g_t = rot.T @ np.array([0.0, 0.0, self._gz()])
-            for a in range(3):
-                add_gravity(self.faces[a], self.wsum[a], float(g_t[a] * dt))
             motion = Motion(rot.T @ tk.velocity, rot.T @ tk.omega)
             wall_faces(self.faces, grid, motion)
         small = self.phi.size < GRID_PARALLEL_MIN
@@ -1026,23 +760,22 @@ class FLIP(FluidModel):
             divergence_rhs(self.faces, grid, self.phi, self.target, self.rhs)
             self.last_pcg_iterations, self.fluid_cells = solve_pressure(
                 self.phi, grid, self.cells, self.rhs, self.q, self.diag, self.off, self.work)
-            subtract_gradient(self.faces, grid, self.phi, self.q, self.valid)
+            subtract_gradient(self.faces, grid, self.phi, self.q, self.valid, box)
             for a in range(3):
-                ballistic_faces(self.valid[a], self.wsum[a], a, self.scratch[a])
-                extrapolate(self.faces[a], self.valid[a], EXTRAPOLATE_LAYERS, self.scratch[a])
-                if cfg.flip_blend > 0.0:
+                ballistic_faces(self.valid[a], self.wsum[a], a, self.scratch[a], box)
+                extrapolate(self.faces[a], self.valid[a], EXTRAPOLATE_LAYERS, self.scratch[a],
+                            box, a)
+                if blend > 0.0:
                     self.valid[a][...] = self.wsum[a] > 0.0
                     extrapolate(self.old[a], self.valid[a], EXTRAPOLATE_LAYERS,
-                                self.scratch[a])
+                                self.scratch[a], box, a)
         with self.ctx.timer('transfer'):
-            tr = Transfer(self.faces, self.old, float(cfg.flip_blend), self.q * (self.rho0 / dt),
-                          dens * self.rho0)
+            tr = Transfer(self.faces, self.old, blend, self.q, dens,
+                          (self.rho0 / dt, self.rho0))
             out = Particles(st.pos, st.vel, self.pressure_pa, self.rho)
             g2p_advect(self.p, self.u, self.cmat, n, grid, tr, dt, pose, out)
             clamp_inside(st.pos, st.vel, st.radius, n, tk.walls(), 8, NO_CLEAR, math.inf)
-        fl = dens[self.phi < 0.0]
-        self.last_error = ((float(np.maximum(fl - 1.0, 0.0).mean()),
-                            float(np.maximum(fl - 1.0, 0.0).max())) if fl.size else (0.0, 0.0))
+        self.last_error = excess_density(self.phi, dens)
 
     def metrics(self) -> dict:
         out = super().metrics()

@@ -1,0 +1,364 @@
+"""flip's particle-grid transfers: particles into the grid's frame, P2G by slabs, G2P and
+advection."""
+
+# P2G in parallel with the same bits on any number of threads (Jiang et al. 2015, Eq. (9):
+# u_f = sum_p w_fp (u_p + C_p (x_f - x_p)) / sum_p w_fp). The particles are binned by their
+# cell's x column into slabs of whole columns, at least two wide, cut where each holds about
+# n / SLABS particles. A particle touches the nodes of its own column and of the one either
+# side, so slabs two apart write disjoint nodes: the even slabs scatter in parallel, then the
+# odd ones. Within a slab the particles go in their bin order (by column, then by index), so
+# every face sums its terms in one fixed order, set by the particles alone. SLABS is a
+# constant, not the thread count, for that reason.
+#
+# G2P is a particle's own: blocks of BLOCK particles in parallel.
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from .macgrid import Faces, stencils, value, value_grad, velocity
+
+BLOCK = 256   # particles a parallel task takes in the particle passes
+SLABS = 16    # P2G slabs at most (fewer where the particles fill fewer columns)
+
+
+class Pose(NamedTuple):
+    """The grid's pose: rot (3, 3) tank -> world and origin (3,) [m, world] its low corner,
+    c + R lo."""
+
+    rot: np.ndarray
+    origin: np.ndarray
+
+
+class Bins(NamedTuple):
+    """The particles by slab: order (cap,) int64 particle indices, slab by slab; start
+    (SLABS + 1,) int64 each slab's first position in order; box (2, 3) int64 the first and
+    last cell the particles occupy per axis; col (cap,) int64 scratch (each particle's x
+    column); count (columns + 1,) int64 scratch."""
+
+    order: np.ndarray
+    start: np.ndarray
+    box: np.ndarray
+    col: np.ndarray
+    count: np.ndarray
+
+
+class Transfer(NamedTuple):
+    """G2P inputs: the projected faces, the faces before the pressure and gravity (FLIP),
+    the FLIP fraction (0: APIC), the cells' q [m^2/s] and density over rest, and the factors
+    (rho0 / dt, rho0) that turn them into Pa and kg/m^3."""
+
+    new: Faces
+    old: Faces
+    blend: float
+    q: np.ndarray
+    dens: np.ndarray
+    scale: tuple
+
+
+class Particles(NamedTuple):
+    """G2P outputs, world frame: x (cap, 3) [m], v (cap, 3) [m/s], pressure (cap,) [Pa], rho
+    (cap,) [kg/m^3] (each particle's cell, nearest centre)."""
+
+    x: np.ndarray
+    v: np.ndarray
+    pressure: np.ndarray
+    rho: np.ndarray
+
+
+@nb.njit(cache=True, inline='always')
+def _rotate_affine(cmat, q, r):
+    """C = r^T C r for particle q, in place (r = D: from one pose's tank axes to the next's)."""
+    # t = C r, then r^T t, through scalars (no allocation per particle)
+    t00 = cmat[q, 0, 0] * r[0, 0] + cmat[q, 0, 1] * r[1, 0] + cmat[q, 0, 2] * r[2, 0]
+    t01 = cmat[q, 0, 0] * r[0, 1] + cmat[q, 0, 1] * r[1, 1] + cmat[q, 0, 2] * r[2, 1]
+    t02 = cmat[q, 0, 0] * r[0, 2] + cmat[q, 0, 1] * r[1, 2] + cmat[q, 0, 2] * r[2, 2]
+    t10 = cmat[q, 1, 0] * r[0, 0] + cmat[q, 1, 1] * r[1, 0] + cmat[q, 1, 2] * r[2, 0]
+    t11 = cmat[q, 1, 0] * r[0, 1] + cmat[q, 1, 1] * r[1, 1] + cmat[q, 1, 2] * r[2, 1]
+    t12 = cmat[q, 1, 0] * r[0, 2] + cmat[q, 1, 1] * r[1, 2] + cmat[q, 1, 2] * r[2, 2]
+    t20 = cmat[q, 2, 0] * r[0, 0] + cmat[q, 2, 1] * r[1, 0] + cmat[q, 2, 2] * r[2, 0]
+    t21 = cmat[q, 2, 0] * r[0, 1] + cmat[q, 2, 1] * r[1, 1] + cmat[q, 2, 2] * r[2, 1]
+    t22 = cmat[q, 2, 0] * r[0, 2] + cmat[q, 2, 1] * r[1, 2] + cmat[q, 2, 2] * r[2, 2]
+    for a in range(3):
+        cmat[q, a, 0] = r[0, a] * t00 + r[1, a] * t10 + r[2, a] * t20
+        cmat[q, a, 1] = r[0, a] * t01 + r[1, a] * t11 + r[2, a] * t21
+        cmat[q, a, 2] = r[0, a] * t02 + r[1, a] * t12 + r[2, a] * t22
+
+
+@nb.njit(cache=True, parallel=True)
+def to_tank(x, v, n, pose, p, u, cmat, d, turned):
+    """p = R^T (x - c) - lo and u = R^T v (the particles in the grid's frame); where the tank
+    has turned (``turned``), the affine matrices from the tank axes of the last pose to this
+    one's in the same pass, C = D^T C D (d = D = R_old^T R_new)."""
+    rot = pose.rot
+    origin = pose.origin
+    for q in nb.prange(n):
+        dx = x[q, 0] - origin[0]
+        dy = x[q, 1] - origin[1]
+        dz = x[q, 2] - origin[2]
+        for a in range(3):
+            p[q, a] = rot[0, a] * dx + rot[1, a] * dy + rot[2, a] * dz
+            u[q, a] = rot[0, a] * v[q, 0] + rot[1, a] * v[q, 1] + rot[2, a] * v[q, 2]
+        if turned:
+            _rotate_affine(cmat, q, d)
+
+
+# ----------------------------------------------------------------------------- P2G
+@nb.njit(cache=True)
+def bin_slabs(p, n, grid, bins):
+    """Bin the first n particles (p [m, from grid.lo]) by x column into slabs and find the
+    cells they occupy (bins: Bins, filled; grid: Grid); returns the number of slabs (1 ..
+    SLABS)."""
+    col = bins.col
+    count = bins.count
+    order = bins.order
+    start = bins.start
+    box = bins.box
+    dims = (grid.dims[0], grid.dims[1], grid.dims[2])
+    inv = (1.0 / grid.h[0], 1.0 / grid.h[1], 1.0 / grid.h[2])
+    columns = dims[0]
+    count[:] = 0
+    lo = (columns, dims[1], dims[2])
+    hi = (-1, -1, -1)
+    for q in range(n):
+        c = min(max(int(p[q, 0] * inv[0]), 0), columns - 1)
+        r = min(max(int(p[q, 1] * inv[1]), 0), dims[1] - 1)
+        t = min(max(int(p[q, 2] * inv[2]), 0), dims[2] - 1)
+        col[q] = c
+        count[c + 1] += 1
+        lo = (min(lo[0], c), min(lo[1], r), min(lo[2], t))
+        hi = (max(hi[0], c), max(hi[1], r), max(hi[2], t))
+    for a in range(3):
+        box[0, a] = lo[a]
+        box[1, a] = hi[a]
+    lo = lo[0]
+    hi = hi[0]
+    # slabs aimed at: as many as the occupied columns allow at two each, up to SLABS, in fours
+    # (two threads then split each phase's slabs evenly)
+    aim = min(SLABS, (hi - lo + 1) // 2)
+    aim = aim - aim % 4 if aim >= 4 else max(aim, 1)
+    # slab bounds in columns: cut after a column once the slab holds its share and is two
+    # columns wide; a last slab narrower than two joins the one before
+    slabs = 0
+    first = 0
+    acc = 0
+    start[0] = 0
+    for c in range(columns):
+        acc += count[c + 1]
+        if acc * aim >= (slabs + 1) * n and c + 1 - first >= 2 and slabs + 1 < aim:
+            slabs += 1
+            start[slabs] = c + 1
+            first = c + 1
+    if columns - first < 2 and slabs > 0:
+        slabs -= 1
+    slabs += 1
+    start[slabs] = columns
+    # column offsets, then a stable scatter (by column, then by index)
+    for c in range(columns):
+        count[c + 1] += count[c]
+    for q in range(n):
+        c = col[q]
+        order[count[c]] = q
+        count[c] += 1
+    # slab bounds from columns to positions in order (count[c] is now column c's end)
+    for s in range(1, slabs + 1):
+        start[s] = count[start[s] - 1]
+    return slabs
+
+
+@nb.njit(cache=True, inline='always')
+def _splat(mom, wsum, sx, sy, sz, rel, aff):
+    """Add one particle's APIC terms to a component's eight nodes: mom += w (u_a + C_a . o)
+    and wsum += w, o = node - particle [m]. sx, sy, sz: the stencils (i0, f, live) in the
+    component's staggers; rel: (ox, oy, oz), node i0's offset from the particle per axis, and
+    the cell sizes (hx, hy, hz); aff: (u_a, C_a0, C_a1, C_a2)."""
+    i, fx, _ = sx
+    j, fy, _ = sy
+    k, fz, _ = sz
+    ox, oy, oz, hx, hy, hz = rel
+    ua, c0, c1, c2 = aff
+    for di in range(2):
+        wx = fx if di else 1.0 - fx
+        vx = ua + c0 * (ox + hx if di else ox)
+        for dj in range(2):
+            wxy = wx * (fy if dj else 1.0 - fy)
+            vxy = vx + c1 * (oy + hy if dj else oy)
+            for dk in range(2):
+                wt = wxy * (fz if dk else 1.0 - fz)
+                val = vxy + c2 * (oz + hz if dk else oz)
+                mom[i + di, j + dj, k + dk] += wt * val
+                wsum[i + di, j + dj, k + dk] += wt
+
+
+@nb.njit(cache=True, inline='always')
+def _weight(out, sx, sy, sz):
+    """Add one particle's trilinear weights to the cell-centre array's eight nodes."""
+    i, fx, _ = sx
+    j, fy, _ = sy
+    k, fz, _ = sz
+    for di in range(2):
+        wx = fx if di else 1.0 - fx
+        for dj in range(2):
+            wxy = wx * (fy if dj else 1.0 - fy)
+            out[i + di, j + dj, k] += wxy * (1.0 - fz)
+            out[i + di, j + dj, k + 1] += wxy * fz
+
+
+@nb.njit(cache=True)
+def _p2g_slab(first, last, parts, grid, mom, wsum, weights):
+    """P2G of the particles order[first:last] (serial, in that order); parts (p, vel, cmat,
+    order); mom, wsum: the (u, v, w) face arrays; weights: the cell-centre weights."""
+    p, vel, cmat, order = parts
+    h = (grid.h[0], grid.h[1], grid.h[2])  # values: see macgrid.value_grad
+    inv = (1.0 / h[0], 1.0 / h[1], 1.0 / h[2])
+    dims = (grid.dims[0], grid.dims[1], grid.dims[2])
+    mu, mv, mw = mom
+    wu, wv, ww = wsum
+    for s in range(first, last):
+        q = order[s]
+        px = p[q, 0]
+        py = p[q, 1]
+        pz = p[q, 2]
+        sx, sy, sz = stencils(inv, dims, px, py, pz)
+        # node i0's offset from the particle, whole-cell and centre staggers per axis
+        wx = sx[0][0] * h[0] - px
+        cx = (sx[1][0] + 0.5) * h[0] - px
+        wy = sy[0][0] * h[1] - py
+        cy = (sy[1][0] + 0.5) * h[1] - py
+        wz = sz[0][0] * h[2] - pz
+        cz = (sz[1][0] + 0.5) * h[2] - pz
+        _splat(mu, wu, sx[0], sy[1], sz[1], (wx, cy, cz, h[0], h[1], h[2]),
+               (vel[q, 0], cmat[q, 0, 0], cmat[q, 0, 1], cmat[q, 0, 2]))
+        _splat(mv, wv, sx[1], sy[0], sz[1], (cx, wy, cz, h[0], h[1], h[2]),
+               (vel[q, 1], cmat[q, 1, 0], cmat[q, 1, 1], cmat[q, 1, 2]))
+        _splat(mw, ww, sx[1], sy[1], sz[0], (cx, cy, wz, h[0], h[1], h[2]),
+               (vel[q, 2], cmat[q, 2, 0], cmat[q, 2, 1], cmat[q, 2, 2]))
+        _weight(weights, sx[1], sy[1], sz[1])
+
+
+@nb.njit(cache=True, parallel=True)
+def p2g_slabs(parts, grid, bins, slabs, faces, wsum, weights):
+    """P2G of every binned particle: the faces' APIC momentum into ``faces`` and their weights
+    into ``wsum`` (Faces, zeroed here), the cell centres' weights into ``weights``; parts (p,
+    vel, cmat) [m from grid.lo, m/s, 1/s; tank axes]; bins, slabs: from bin_slabs. Even slabs
+    in parallel, then odd ones (module header)."""
+    mom = (faces.u, faces.v, faces.w)
+    ws = (wsum.u, wsum.v, wsum.w)
+    for a in range(3):
+        mom[a][:] = 0.0
+        ws[a][:] = 0.0
+    weights[:] = 0.0
+    p, vel, cmat = parts
+    order = bins.order
+    start = bins.start
+    for phase in range(2):
+        for t in nb.prange((slabs - phase + 1) // 2):
+            s = 2 * t + phase
+            _p2g_slab(start[s], start[s + 1], (p, vel, cmat, order), grid, mom, ws, weights)
+
+
+# ----------------------------------------------------------------------------- G2P
+@nb.njit(cache=True)
+def _g2p_block(first, last, parts, fields, cells, pose, out, dt):
+    """g2p_advect for the particles first .. last - 1 (serial); parts (p, u, cmat); fields
+    (h, dims, new, old, blend): the cell sizes and counts, the (u, v, w) face arrays after and
+    before the projection, the FLIP fraction; cells (q, dens, q to Pa, dens to kg/m^3); pose
+    (rot, origin); out (x, v, pressure, rho)."""
+    p, u, cmat = parts
+    hs, ds, new, old, blend = fields
+    nu, nv, nw = new
+    ou, ov, ow = old
+    qc, dens, to_pa, to_rho = cells
+    rot, origin = pose
+    x, v, pressure, rho = out
+    h = (hs[0], hs[1], hs[2])  # values: see macgrid.value_grad
+    inv = (1.0 / h[0], 1.0 / h[1], 1.0 / h[2])
+    dims = (ds[0], ds[1], ds[2])
+    r00, r01, r02 = rot[0, 0], rot[0, 1], rot[0, 2]
+    r10, r11, r12 = rot[1, 0], rot[1, 1], rot[1, 2]
+    r20, r21, r22 = rot[2, 0], rot[2, 1], rot[2, 2]
+    o0, o1, o2 = origin[0], origin[1], origin[2]
+    nx, ny, nz = dims
+    for q in range(first, last):
+        px = p[q, 0]
+        py = p[q, 1]
+        pz = p[q, 2]
+        sx, sy, sz = stencils(inv, dims, px, py, pz)
+        ux, gux, guy, guz = value_grad(nu, sx[0], sy[1], sz[1], inv)
+        uy, gvx, gvy, gvz = value_grad(nv, sx[1], sy[0], sz[1], inv)
+        uz, gwx, gwy, gwz = value_grad(nw, sx[1], sy[1], sz[0], inv)
+        if blend > 0.0:
+            pu = value(ou, sx[0], sy[1], sz[1])
+            pv = value(ov, sx[1], sy[0], sz[1])
+            pw = value(ow, sx[1], sy[1], sz[0])
+            u[q, 0] = blend * (u[q, 0] + ux - pu) + (1.0 - blend) * ux
+            u[q, 1] = blend * (u[q, 1] + uy - pv) + (1.0 - blend) * uy
+            u[q, 2] = blend * (u[q, 2] + uz - pw) + (1.0 - blend) * uz
+            for a in range(3):
+                for b in range(3):
+                    cmat[q, a, b] = 0.0
+        else:
+            u[q, 0] = ux
+            u[q, 1] = uy
+            u[q, 2] = uz
+            cmat[q, 0, 0] = gux
+            cmat[q, 0, 1] = guy
+            cmat[q, 0, 2] = guz
+            cmat[q, 1, 0] = gvx
+            cmat[q, 1, 1] = gvy
+            cmat[q, 1, 2] = gvz
+            cmat[q, 2, 0] = gwx
+            cmat[q, 2, 1] = gwy
+            cmat[q, 2, 2] = gwz
+        # RK2 (midpoint) through the grid velocity; its first stage is the value just sampled
+        mx = px + 0.5 * dt * ux
+        my = py + 0.5 * dt * uy
+        mz = pz + 0.5 * dt * uz
+        ux, uy, uz = velocity(nu, nv, nw, inv, dims, mx, my, mz)
+        px = px + dt * ux
+        py = py + dt * uy
+        pz = pz + dt * uz
+        p[q, 0] = px
+        p[q, 1] = py
+        p[q, 2] = pz
+        i = min(max(int(px * inv[0]), 0), nx - 1)
+        j = min(max(int(py * inv[1]), 0), ny - 1)
+        k = min(max(int(pz * inv[2]), 0), nz - 1)
+        pressure[q] = qc[i, j, k] * to_pa
+        rho[q] = dens[i, j, k] * to_rho
+        x[q, 0] = o0 + r00 * px + r01 * py + r02 * pz
+        x[q, 1] = o1 + r10 * px + r11 * py + r12 * pz
+        x[q, 2] = o2 + r20 * px + r21 * py + r22 * pz
+        vx = u[q, 0]
+        vy = u[q, 1]
+        vz = u[q, 2]
+        v[q, 0] = r00 * vx + r01 * vy + r02 * vz
+        v[q, 1] = r10 * vx + r11 * vy + r12 * vz
+        v[q, 2] = r20 * vx + r21 * vy + r22 * vz
+
+
+@nb.njit(cache=True, parallel=True)
+def g2p_advect(p, u, cmat, n, grid, tr, dt, pose, out):
+    """G2P (APIC or FLIP blend) into u and cmat, p advanced by RK2 through tr.new, then the
+    particles back to the world (out: Particles; cmat stays in tank axes).
+
+    p (cap, 3) [m, from grid.lo], u (cap, 3) [m/s], cmat (cap, 3, 3) [1/s], tank axes in.
+    Blocks of BLOCK particles in parallel: a particle's result is its own (same bits on any
+    number of threads); the loop body lives in _g2p_block because a parallel loop around it
+    took Numba minutes to compile.
+    """
+    # plain arrays and tuples of them: a parallel loop takes no named tuples
+    h = grid.h
+    dims = grid.dims
+    new = (tr.new.u, tr.new.v, tr.new.w)
+    old = (tr.old.u, tr.old.v, tr.old.w)
+    blend = tr.blend
+    cells = (tr.q, tr.dens, tr.scale[0], tr.scale[1])
+    frame = (pose.rot, pose.origin)
+    dest = (out.x, out.v, out.pressure, out.rho)
+    for b in nb.prange((n + BLOCK - 1) // BLOCK):
+        _g2p_block(b * BLOCK, min(n, (b + 1) * BLOCK), (p, u, cmat), (h, dims, new, old, blend),
+                   cells, frame, dest, dt)
