@@ -60,7 +60,7 @@ from ..errors import ConfigError
 from ..walls import clamp_inside
 from .base import FluidModel
 from .macgrid import Faces, Grid, Motion
-from .transfers import (SLABS, Bins, Particles, Pose, Transfer, bin_slabs, g2p_advect, p2g_slabs,
+from .transfers import (Particles, Pose, Transfer, bin_slabs, g2p_advect, make_bins, p2g_slabs,
                         to_tank)
 
 if TYPE_CHECKING:
@@ -647,9 +647,7 @@ class FLIP(FluidModel):
             raise ConfigError(msg)
         self.grid = Grid(size / dims, self.lo.copy(), dims)
         nx, ny, nz = (int(d) for d in dims)
-        self.bins = Bins(np.zeros(cap, np.int64), np.zeros(SLABS + 1, np.int64),
-                         np.zeros((2, 3), np.int64), np.zeros(cap, np.int64),
-                         np.zeros(nx + 1, np.int64))
+        self.bins = make_bins(cap, nx)
         self.region = np.zeros((2, 3), np.int64)
         self.p = np.zeros((cap, 3))      # [m, from grid.lo, tank axes]
         self.u = np.zeros((cap, 3))      # [m/s, tank axes]

@@ -22,6 +22,7 @@ import numpy as np
 from .macgrid import Faces, stencils, value, value_grad, velocity
 
 BLOCK = 256   # particles a parallel task takes in the particle passes
+BIN_BLOCK = 4096  # particles a parallel task bins (fixed: the order is the same on any threads)
 SLABS = 16    # P2G slabs at most (fewer where the particles fill fewer columns)
 
 
@@ -36,14 +37,26 @@ class Pose(NamedTuple):
 class Bins(NamedTuple):
     """The particles by slab: order (cap,) int64 particle indices, slab by slab; start
     (SLABS + 1,) int64 each slab's first position in order; box (2, 3) int64 the first and
-    last cell the particles occupy per axis; col (cap,) int64 scratch (each particle's x
-    column); count (columns + 1,) int64 scratch."""
+    last cell the particles occupy per axis. Scratch: col (cap,) int64 each particle's x
+    column; count (columns + 1,) int64; hist (blocks, columns) int64 and blockbox (blocks, 6)
+    int64 per block of BIN_BLOCK particles (blocks = cap / BIN_BLOCK rounded up)."""
 
     order: np.ndarray
     start: np.ndarray
     box: np.ndarray
     col: np.ndarray
     count: np.ndarray
+    hist: np.ndarray
+    blockbox: np.ndarray
+
+
+def make_bins(capacity: int, columns: int) -> Bins:
+    """Bins for up to ``capacity`` particles on a grid of ``columns`` x columns."""
+    blocks = max(1, -(-capacity // BIN_BLOCK))
+    return Bins(np.zeros(capacity, np.int64), np.zeros(SLABS + 1, np.int64),
+                np.zeros((2, 3), np.int64), np.zeros(capacity, np.int64),
+                np.zeros(columns + 1, np.int64), np.zeros((blocks, columns), np.int64),
+                np.zeros((blocks, 6), np.int64))
 
 
 class Transfer(NamedTuple):
@@ -108,64 +121,109 @@ def to_tank(x, v, n, pose, p, u, cmat, d, turned):
 
 # ----------------------------------------------------------------------------- P2G
 @nb.njit(cache=True)
+def _count_block(b, p, n, grid, bins):
+    """_column_counts for block b (serial)."""
+    col = bins.col
+    hist = bins.hist
+    nx = grid.dims[0]
+    ny = grid.dims[1]
+    nz = grid.dims[2]
+    ix = 1.0 / grid.h[0]
+    iy = 1.0 / grid.h[1]
+    iz = 1.0 / grid.h[2]
+    for c in range(nx):
+        hist[b, c] = 0
+    lx, ly, lz = nx, ny, nz
+    ux, uy, uz = -1, -1, -1
+    for q in range(b * BIN_BLOCK, min(n, (b + 1) * BIN_BLOCK)):
+        c = min(max(int(p[q, 0] * ix), 0), nx - 1)
+        r = min(max(int(p[q, 1] * iy), 0), ny - 1)
+        t = min(max(int(p[q, 2] * iz), 0), nz - 1)
+        col[q] = c
+        hist[b, c] += 1
+        lx = min(lx, c)
+        ly = min(ly, r)
+        lz = min(lz, t)
+        ux = max(ux, c)
+        uy = max(uy, r)
+        uz = max(uz, t)
+    box = bins.blockbox
+    box[b, 0] = lx
+    box[b, 1] = ly
+    box[b, 2] = lz
+    box[b, 3] = ux
+    box[b, 4] = uy
+    box[b, 5] = uz
+
+
+@nb.njit(cache=True, parallel=True)
+def _column_counts(p, n, grid, bins):
+    """Each particle's x column (bins.col) and, per block of BIN_BLOCK particles, the count in
+    each column (bins.hist) and the first and last cell occupied per axis (bins.blockbox)."""
+    for b in nb.prange((n + BIN_BLOCK - 1) // BIN_BLOCK):
+        _count_block(b, p, n, grid, bins)
+
+
+@nb.njit(cache=True, parallel=True)
+def _scatter_columns(n, bins):
+    """order: the particles by column, then by index (hist holds each block's first position
+    in order per column on entry; it is advanced)."""
+    col = bins.col
+    hist = bins.hist
+    order = bins.order
+    for b in nb.prange((n + BIN_BLOCK - 1) // BIN_BLOCK):
+        for q in range(b * BIN_BLOCK, min(n, (b + 1) * BIN_BLOCK)):
+            c = col[q]
+            order[hist[b, c]] = q
+            hist[b, c] += 1
+
+
+@nb.njit(cache=True)
 def bin_slabs(p, n, grid, bins):
     """Bin the first n particles (p [m, from grid.lo]) by x column into slabs and find the
     cells they occupy (bins: Bins, filled; grid: Grid); returns the number of slabs (1 ..
-    SLABS)."""
-    col = bins.col
+    SLABS). A stable counting sort by blocks: the same order on any number of threads."""
+    columns = grid.dims[0]
+    blocks = (n + BIN_BLOCK - 1) // BIN_BLOCK
+    hist = bins.hist
     count = bins.count
-    order = bins.order
     start = bins.start
     box = bins.box
-    dims = (grid.dims[0], grid.dims[1], grid.dims[2])
-    inv = (1.0 / grid.h[0], 1.0 / grid.h[1], 1.0 / grid.h[2])
-    columns = dims[0]
-    count[:] = 0
-    lo = (columns, dims[1], dims[2])
-    hi = (-1, -1, -1)
-    for q in range(n):
-        c = min(max(int(p[q, 0] * inv[0]), 0), columns - 1)
-        r = min(max(int(p[q, 1] * inv[1]), 0), dims[1] - 1)
-        t = min(max(int(p[q, 2] * inv[2]), 0), dims[2] - 1)
-        col[q] = c
-        count[c + 1] += 1
-        lo = (min(lo[0], c), min(lo[1], r), min(lo[2], t))
-        hi = (max(hi[0], c), max(hi[1], r), max(hi[2], t))
-    for a in range(3):
-        box[0, a] = lo[a]
-        box[1, a] = hi[a]
-    lo = lo[0]
-    hi = hi[0]
+    _column_counts(p, n, grid, bins)
+    box[0, :] = grid.dims
+    box[1, :] = -1
+    for b in range(blocks):
+        for a in range(3):
+            box[0, a] = min(box[0, a], bins.blockbox[b, a])
+            box[1, a] = max(box[1, a], bins.blockbox[b, 3 + a])
+    # each column's count, and each block's first position in order per column
+    at = 0
+    for c in range(columns):
+        count[c] = at
+        for b in range(blocks):
+            k = hist[b, c]
+            hist[b, c] = at
+            at += k
+    count[columns] = at
     # slabs aimed at: as many as the occupied columns allow at two each, up to SLABS, in fours
     # (two threads then split each phase's slabs evenly)
-    aim = min(SLABS, (hi - lo + 1) // 2)
+    aim = min(SLABS, (box[1, 0] - box[0, 0] + 1) // 2)
     aim = aim - aim % 4 if aim >= 4 else max(aim, 1)
-    # slab bounds in columns: cut after a column once the slab holds its share and is two
-    # columns wide; a last slab narrower than two joins the one before
+    # slab bounds: cut after a column once the slab holds its share and is two columns wide;
+    # a last slab narrower than two joins the one before (start: positions in order)
     slabs = 0
     first = 0
-    acc = 0
     start[0] = 0
     for c in range(columns):
-        acc += count[c + 1]
-        if acc * aim >= (slabs + 1) * n and c + 1 - first >= 2 and slabs + 1 < aim:
+        if count[c + 1] * aim >= (slabs + 1) * n and c + 1 - first >= 2 and slabs + 1 < aim:
             slabs += 1
-            start[slabs] = c + 1
+            start[slabs] = count[c + 1]
             first = c + 1
     if columns - first < 2 and slabs > 0:
         slabs -= 1
     slabs += 1
-    start[slabs] = columns
-    # column offsets, then a stable scatter (by column, then by index)
-    for c in range(columns):
-        count[c + 1] += count[c]
-    for q in range(n):
-        c = col[q]
-        order[count[c]] = q
-        count[c] += 1
-    # slab bounds from columns to positions in order (count[c] is now column c's end)
-    for s in range(1, slabs + 1):
-        start[s] = count[start[s] - 1]
+    start[slabs] = n
+    _scatter_columns(n, bins)
     return slabs
 
 
