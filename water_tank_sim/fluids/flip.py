@@ -38,7 +38,9 @@
 #      weight gradient, Jiang 2015 Sec. 5.3); with cfg.flip_blend > 0 the FLIP update
 #      u_p = a (u_p + sum w (u_f - u_f_old)) + (1 - a) sum w u_f, a = flip_blend, and C_p = 0
 #   9. advection through the substep's grid velocity (RK2, midpoint), back to world
-#      coordinates; walls.clamp_inside (never leaves the tank)
+#      coordinates; in the same pass each centre is kept r inside the box, its velocity into a
+#      wall it was pushed onto (relative to the wall) removed: walls.clamp_inside in the tank
+#      frame (transfers._contain; never leaves the tank)
 # The substep: grid CFL, dt <= cfg.flip_cfl min(h) / u_max (max_substep); at the default 2 a
 # particle stays within the EXTRAPOLATE_LAYERS face layers the velocity is extended into.
 # Physical viscosity (1e-6 m^2/s) is not applied: at these cell sizes it is far below the
@@ -57,16 +59,14 @@ import numba as nb
 import numpy as np
 
 from ..errors import ConfigError
-from ..walls import clamp_inside
 from .base import FluidModel
 from .macgrid import Faces, Grid, Motion
-from .transfers import (Particles, Pose, Transfer, bin_slabs, g2p_advect, make_bins, p2g_slabs,
-                        to_tank)
+from .transfers import (Particles, Pose, Transfer, Walls, bin_slabs, g2p_advect, make_bins,
+                        p2g_slabs, to_tank)
 
 if TYPE_CHECKING:
     from .context import FluidContext
 
-NO_CLEAR = np.empty(0)  # clamp_inside records no clearances here
 NO_OLD = np.empty((0, 0, 0))  # face_velocity keeps no copy (APIC)
 THETA_MIN = 1e-3     # ghost fluid: smallest surface fraction (a floor against 1 / 0; a larger one
 # puts the surface of a cell whose centre lies on it above the centre but beside it at the
@@ -771,8 +771,8 @@ class FLIP(FluidModel):
             tr = Transfer(self.faces, self.old, blend, self.q, dens,
                           (self.rho0 / dt, self.rho0))
             out = Particles(st.pos, st.vel, self.pressure_pa, self.rho)
-            g2p_advect(self.p, self.u, self.cmat, n, grid, tr, dt, pose, out)
-            clamp_inside(st.pos, st.vel, st.radius, n, tk.walls(), 8, NO_CLEAR, math.inf)
+            walls = Walls(st.radius, self.hi - self.lo, self.lo, motion.velocity, motion.omega)
+            g2p_advect(self.p, self.u, self.cmat, n, grid, tr, dt, pose, out, walls)
         self.last_error = excess_density(self.phi, dens)
 
     def metrics(self) -> dict:

@@ -72,6 +72,19 @@ class Transfer(NamedTuple):
     scale: tuple
 
 
+class Walls(NamedTuple):
+    """The box's walls as G2P keeps the particles inside them, in the grid's frame: radius
+    (cap,) [m] each particle's; size (3,) [m] the box (walls at 0 and size per axis); lo (3,)
+    [m, tank frame] the grid's low corner; velocity (3,) [m/s] and omega (3,) [rad/s] the tank's
+    motion in tank axes (walls.clamp_inside in the tank frame: a box needs one sweep)."""
+
+    radius: np.ndarray
+    size: np.ndarray
+    lo: np.ndarray
+    velocity: np.ndarray
+    omega: np.ndarray
+
+
 class Particles(NamedTuple):
     """G2P outputs, world frame: x (cap, 3) [m], v (cap, 3) [m/s], pressure (cap,) [Pa], rho
     (cap,) [kg/m^3] (each particle's cell, nearest centre)."""
@@ -319,12 +332,32 @@ def p2g_slabs(parts, grid, bins, slabs, faces, wsum, weights):
 
 
 # ----------------------------------------------------------------------------- G2P
+@nb.njit(cache=True, inline='always')
+def _contain(p, u, q, r, walls):
+    """Particle q (centre p [m, grid frame], velocity u [m/s, tank axes]) into the box, r [m]
+    from each wall, and its velocity into a wall it was pushed onto, relative to the wall, removed
+    (walls: (size, lo, velocity, omega) as Walls)."""
+    size, lo, vel, om = walls
+    for a in range(3):
+        x = p[q, a]
+        if x >= r and x <= size[a] - r:
+            continue
+        inward = 1.0 if x < r else -1.0
+        p[q, a] = r if x < r else size[a] - r
+        # the wall's velocity at the particle, v + omega x (p + lo), component a
+        b = (a + 1) % 3
+        c = (a + 2) % 3
+        wall = vel[a] + om[b] * (p[q, c] + lo[c]) - om[c] * (p[q, b] + lo[b])
+        if (u[q, a] - wall) * inward < 0.0:
+            u[q, a] = wall
+
+
 @nb.njit(cache=True)
-def _g2p_block(first, last, parts, fields, cells, pose, out, dt):
+def _g2p_block(first, last, parts, fields, cells, pose, out, dt, walls):
     """g2p_advect for the particles first .. last - 1 (serial); parts (p, u, cmat); fields
     (h, dims, new, old, blend): the cell sizes and counts, the (u, v, w) face arrays after and
     before the projection, the FLIP fraction; cells (q, dens, q to Pa, dens to kg/m^3); pose
-    (rot, origin); out (x, v, pressure, rho)."""
+    (rot, origin); out (x, v, pressure, rho); walls (radius, size, lo, velocity, omega)."""
     p, u, cmat = parts
     hs, ds, new, old, blend = fields
     nu, nv, nw = new
@@ -382,6 +415,10 @@ def _g2p_block(first, last, parts, fields, cells, pose, out, dt):
         p[q, 0] = px
         p[q, 1] = py
         p[q, 2] = pz
+        _contain(p, u, q, walls[0][q], (walls[1], walls[2], walls[3], walls[4]))
+        px = p[q, 0]
+        py = p[q, 1]
+        pz = p[q, 2]
         i = min(max(int(px * inv[0]), 0), nx - 1)
         j = min(max(int(py * inv[1]), 0), ny - 1)
         k = min(max(int(pz * inv[2]), 0), nz - 1)
@@ -399,9 +436,10 @@ def _g2p_block(first, last, parts, fields, cells, pose, out, dt):
 
 
 @nb.njit(cache=True, parallel=True)
-def g2p_advect(p, u, cmat, n, grid, tr, dt, pose, out):
-    """G2P (APIC or FLIP blend) into u and cmat, p advanced by RK2 through tr.new, then the
-    particles back to the world (out: Particles; cmat stays in tank axes).
+def g2p_advect(p, u, cmat, n, grid, tr, dt, pose, out, walls):
+    """G2P (APIC or FLIP blend) into u and cmat, p advanced by RK2 through tr.new and kept
+    inside the box (walls: Walls), then the particles back to the world (out: Particles; cmat
+    stays in tank axes).
 
     p (cap, 3) [m, from grid.lo], u (cap, 3) [m/s], cmat (cap, 3, 3) [1/s], tank axes in.
     Blocks of BLOCK particles in parallel: a particle's result is its own (same bits on any
@@ -417,6 +455,7 @@ def g2p_advect(p, u, cmat, n, grid, tr, dt, pose, out):
     cells = (tr.q, tr.dens, tr.scale[0], tr.scale[1])
     frame = (pose.rot, pose.origin)
     dest = (out.x, out.v, out.pressure, out.rho)
+    box = (walls.radius, walls.size, walls.lo, walls.velocity, walls.omega)
     for b in nb.prange((n + BLOCK - 1) // BLOCK):
         _g2p_block(b * BLOCK, min(n, (b + 1) * BLOCK), (p, u, cmat), (h, dims, new, old, blend),
-                   cells, frame, dest, dt)
+                   cells, frame, dest, dt, box)
