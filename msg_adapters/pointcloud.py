@@ -49,8 +49,8 @@ from .errors import CloudError
 from .types import MessageTypes
 
 __all__ = [
-    'DATATYPE_NAMES', 'RGB_FIELD', 'cloud_from_arrays', 'cloud_to_arrays', 'pack_rgb',
-    'particle_cloud', 'unpack_rgb',
+    'DATATYPE_NAMES', 'RGB_FIELD', 'cloud_buffer', 'cloud_from_arrays', 'cloud_from_buffer',
+    'cloud_layout', 'cloud_to_arrays', 'pack_rgb', 'particle_cloud', 'unpack_rgb',
 ]
 
 #: sensor_msgs/PointField datatype constants.
@@ -140,16 +140,90 @@ def unpack_rgb(packed: ArrayLike) -> np.ndarray:
 
 # -- building --------------------------------------------------------------------------------
 
-def _datatype_of(name: str, arr: np.ndarray) -> int:
-    code = _DATATYPE_OF.get(f'{arr.dtype.kind}{arr.dtype.itemsize}')
+def _datatype_of(name: str, dtype: np.dtype[Any]) -> int:
+    code = _DATATYPE_OF.get(f'{dtype.kind}{dtype.itemsize}')
     if code is None:
         hint = {'b': 'uint8', 'f': 'float32', 'i': 'int32 or float64', 'u': 'uint32 or float64'}
-        better = hint.get(arr.dtype.kind)
+        better = hint.get(dtype.kind)
         tail = f'; cast it, e.g. to {better}' if better else ''
-        msg = (f'column {name!r}: dtype {arr.dtype} has no PointField datatype (supported: '
+        msg = (f'column {name!r}: dtype {dtype} has no PointField datatype (supported: '
                f'float32, float64, int8, uint8, int16, uint16, int32, uint32){tail}')
         raise CloudError(msg)
     return code
+
+
+def cloud_layout(fields: Iterable[tuple[str, Any]]) -> np.dtype[Any]:
+    """The record dtype of one point: named fields, offsets and ``point_step`` (its itemsize)
+    as :func:`cloud_from_arrays` lays them out (module docstring).
+
+    Args:
+        fields: (name, dtype) in field order; the dtype selects the PointField datatype
+            (float32, float64, int8, uint8, int16, uint16, int32, uint32), little endian.
+
+    Raises:
+        CloudError: no fields, a bad name or an unsupported dtype.
+    """
+    names: list[str] = []
+    formats: list[np.dtype[Any]] = []
+    offsets: list[int] = []
+    offset = 0
+    for name, dtype in fields:
+        if not isinstance(name, str) or not name:
+            msg = f'cloud_from_arrays: field names must be non-empty strings, got {name!r}'
+            raise CloudError(msg)
+        code = _datatype_of(name, np.dtype(dtype))
+        size = _DTYPES[code].itemsize
+        align = min(size, 4)
+        offset = -(-offset // align) * align
+        names.append(name)
+        formats.append(_DTYPES[code])
+        offsets.append(offset)
+        offset += size
+    if not names:
+        msg = 'cloud_from_arrays: at least one column is needed'
+        raise CloudError(msg)
+    return np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
+                     'itemsize': -(-offset // 4) * 4})
+
+
+def cloud_buffer(types: MessageTypes, layout: np.dtype[Any], n: int) -> tuple[Any, np.ndarray]:
+    """The data container of an n-point cloud of ``layout`` (from :func:`cloud_layout`),
+    zeroed, and a writable (n * point_step,) uint8 view of it.
+
+    Writing the points through the view (``view.view(layout)``, or wider words for a
+    kernel) fills the message's own memory: no copy of a finished array into the
+    container. Give both to :func:`cloud_from_buffer`.
+    """
+    return types.uint8_buffer(layout.itemsize * n)
+
+
+def cloud_from_buffer(types: MessageTypes, header: Any, data: Any, layout: np.dtype[Any],
+                      n: int, is_dense: bool) -> Any:
+    """The PointCloud2 of n points of ``layout`` in ``data`` (from :func:`cloud_buffer`,
+    filled by the caller).
+
+    Args:
+        is_dense: every non-colour float field of every point is finite (the caller checked
+            it while writing).
+    """
+    fields = [
+        types.PointField(name=name, offset=layout.fields[name][1],
+                         datatype=_datatype_of(name, layout.fields[name][0]), count=1)
+        for name in layout.names
+    ]
+    step = layout.itemsize
+    return types.construct(
+        types.PointCloud2,
+        arrays={'data': data},
+        header=header,
+        height=1,
+        width=n,
+        fields=fields,
+        is_bigendian=False,
+        point_step=step,
+        row_step=step * n,
+        is_dense=is_dense,
+    )
 
 
 def cloud_from_arrays(types: MessageTypes, header: Any, columns: Mapping[str, ArrayLike]) -> Any:
@@ -173,12 +247,9 @@ def cloud_from_arrays(types: MessageTypes, header: Any, columns: Mapping[str, Ar
     if not columns:
         msg = 'cloud_from_arrays: at least one column is needed'
         raise CloudError(msg)
-    names: list[str] = []
-    arrays: list[np.ndarray] = []
-    codes: list[int] = []
-    offsets: list[int] = []
+    arrays: dict[str, np.ndarray] = {}
     n = -1
-    offset = 0
+    first = ''
     for name, values in columns.items():
         if not isinstance(name, str) or not name:
             msg = f'cloud_from_arrays: field names must be non-empty strings, got {name!r}'
@@ -188,54 +259,23 @@ def cloud_from_arrays(types: MessageTypes, header: Any, columns: Mapping[str, Ar
             msg = f'column {name!r}: expected shape (N,), got {arr.shape}'
             raise CloudError(msg)
         if n < 0:
-            n = arr.shape[0]
+            n, first = arr.shape[0], name
         elif arr.shape[0] != n:
-            msg = f'column {name!r} has {arr.shape[0]} values but column {names[0]!r} has {n}'
+            msg = f'column {name!r} has {arr.shape[0]} values but column {first!r} has {n}'
             raise CloudError(msg)
-        code = _datatype_of(name, arr)
-        size = _DTYPES[code].itemsize
-        align = min(size, 4)
-        offset = -(-offset // align) * align
-        names.append(name)
-        arrays.append(arr)
-        codes.append(code)
-        offsets.append(offset)
-        offset += size
-    point_step = -(-offset // 4) * 4
-
-    layout = np.dtype({
-        'names': names,
-        'formats': [_DTYPES[c] for c in codes],
-        'offsets': offsets,
-        'itemsize': point_step,
-    })
+        arrays[name] = arr
+    layout = cloud_layout((name, arr.dtype) for name, arr in arrays.items())
     # The points are written straight into the message's data container (zeroed, so padding
     # bytes are 0); each field has its column's dtype, so the column tells if it is finite.
-    data, view = types.uint8_buffer(point_step * n)
+    data, view = cloud_buffer(types, layout, n)
     points = view.view(layout)
     is_dense = True
-    for name, arr, code in zip(names, arrays, codes, strict=True):
+    for name, arr in arrays.items():
         points[name] = arr
-        if code in (FLOAT32, FLOAT64) and is_dense and name not in _PACKED_COLOUR_FIELDS:
+        if is_dense and layout.fields[name][0].kind == 'f' and name not in _PACKED_COLOUR_FIELDS:
             is_dense = bool(np.isfinite(arr).all())
     del points, view  # the container alone holds the bytes now
-
-    fields = [
-        types.PointField(name=name, offset=off, datatype=code, count=1)
-        for name, off, code in zip(names, offsets, codes, strict=True)
-    ]
-    return types.construct(
-        types.PointCloud2,
-        arrays={'data': data},
-        header=header,
-        height=1,
-        width=n,
-        fields=fields,
-        is_bigendian=False,
-        point_step=point_step,
-        row_step=point_step * n,
-        is_dense=is_dense,
-    )
+    return cloud_from_buffer(types, header, data, layout, n, is_dense)
 
 
 def particle_cloud(types: MessageTypes, header: Any, pos: ArrayLike, *,
