@@ -62,6 +62,29 @@ def column_depths(pos, cell, out):
         out[i] = top[key[i]] - pos[i, 2]
 
 
+@nb.njit(cache=True, inline='always')
+def _map_segment(x, nodes):
+    """(j, exact) of x in a piecewise-linear colour map, as np.interp finds it: the segment
+    nodes[j] <= x < nodes[j + 1] (nodes increasing), exact at a node; at or below the first
+    node (and NaN) the first node, at or beyond the last the last node (exact: its value)."""
+    m = nodes.shape[0]
+    if not x > nodes[0]:
+        return 0, True
+    if x >= nodes[m - 1]:
+        return m - 1, True
+    j = 0
+    while nodes[j + 1] <= x:
+        j += 1
+    return j, nodes[j] == x
+
+
+@nb.njit(cache=True, inline='always')
+def _map_channel(x, j, exact, nodes, values, slopes, c):
+    """Channel c of the colour map at x in segment j (from _map_segment), rounded to uint8."""
+    r = values[j, c] if exact else slopes[j, c] * (x - nodes[j]) + values[j, c]
+    return np.uint8(np.rint(r))
+
+
 @nb.njit(cache=True)
 def map_colors(vals, nodes, values, slopes, out):
     """RGB of a piecewise-linear colour map, rounded: the same numbers as
@@ -73,28 +96,94 @@ def map_colors(vals, nodes, values, slopes, out):
     Args: vals (n,) in [0, 1] (NaN: the first colour); nodes (m,) increasing; values (m, 3);
     slopes (m - 1, 3); out (n, 3) uint8.
     """
-    m = nodes.shape[0]
-    first = nodes[0]
-    last = nodes[m - 1]
     for i in range(vals.shape[0]):
         x = vals[i]
-        if not x > first:  # at or below the first node, or NaN: the first colour
-            j = 0
-            exact = True
-        elif x >= last:
-            j = m - 1
-            exact = True
-        else:
-            j = 0
-            while nodes[j + 1] <= x:
-                j += 1
-            exact = nodes[j] == x
+        j, exact = _map_segment(x, nodes)
         for c in range(3):
-            if exact:
-                r = values[j, c]
-            else:
-                r = slopes[j, c] * (x - nodes[j]) + values[j, c]
-            out[i, c] = np.uint8(np.rint(r))
+            out[i, c] = _map_channel(x, j, exact, nodes, values, slopes, c)
+
+
+@nb.njit(cache=True, error_model='numpy', parallel=True)
+def depth_cloud(pos, vel, cell, cmap, f32, u32, speed_col):
+    """The water's cloud records, depth-coloured, written in one go: x, y, z, the packed
+    colour of the depth below the particle's column top and optionally |v|.
+
+    The numbers are those of the separate passes (colours via column_depths, the depth over
+    the largest depth and map_colors; speed via outputs.speeds; the columns cast to float32
+    and packed by msg_adapters), so the message bytes are the same. Three passes over the
+    particles and no per-particle temporaries: at 100k every fresh megabyte is page faults.
+
+    Args:
+        pos (n, 3) [m, world]; vel (n, 3) [m/s, world]; cell [m] > 0: the (x, y) bin edge
+            of the column tops (measures.SURFACE_CELL spacings).
+        cmap: (nodes (m,), values (m, 3), slopes (m - 1, 3)) of the depth colour map, whose
+            argument is depth over the largest depth, in [0, 1].
+        f32 (n, k) float32 and u32 (n, k) uint32: views of the same records (k 4-byte words
+            a point): words 0..2 get x, y, z [m] as float32, word 3 the colour 0x00RRGGBB,
+            word speed_col (if >= 0) |v| [m/s] as float32.
+
+    Returns:
+        1 if x, y, z (and the speed) of every point are finite (PointCloud2.is_dense), 0 if
+        not, -1 (nothing written) when a position is not finite: the bins are undefined
+        then, the caller takes the separate passes.
+    """
+    n = pos.shape[0]
+    x0 = pos[0, 0]
+    y0 = pos[0, 1]
+    x1 = x0
+    y1 = y0
+    for i in range(n):
+        if not (np.isfinite(pos[i, 0]) and np.isfinite(pos[i, 1]) and np.isfinite(pos[i, 2])):
+            return -1
+        x0 = min(x0, pos[i, 0])
+        y0 = min(y0, pos[i, 1])
+        x1 = max(x1, pos[i, 0])
+        y1 = max(y1, pos[i, 1])
+    # column_depths' bin counts: floor((x - x0) / cell) never decreases with x, so its
+    # largest value is the one at the largest x.
+    ni = np.int64(np.floor((x1 - x0) / cell)) + 1
+    nj = np.int64(np.floor((y1 - y0) / cell)) + 1
+    top = np.full(ni * nj, -np.inf)
+    bottom = np.full(ni * nj, np.inf)
+    for i in range(n):
+        k = (np.int64(np.floor((pos[i, 0] - x0) / cell)) * nj
+             + np.int64(np.floor((pos[i, 1] - y0) / cell)))
+        top[k] = max(top[k], pos[i, 2])
+        bottom[k] = min(bottom[k], pos[i, 2])
+    # The largest depth top[k] - z over the particles: a rounded difference never grows
+    # with z, so each bin's largest is at its lowest particle (no per-particle depths kept).
+    deepest = 0.0
+    for k in range(ni * nj):
+        if top[k] > -np.inf:
+            deepest = max(deepest, top[k] - bottom[k])
+    nodes, values, slopes = cmap
+    bad = 0
+    # Every record on its own: the threads split the particles, the bytes stay the same.
+    for i in nb.prange(n):
+        nonfinite = 0
+        for c in range(3):
+            x = np.float32(pos[i, c])
+            f32[i, c] = x
+            nonfinite += not np.isfinite(x)  # a float64 beyond float32's range
+        k = (np.int64(np.floor((pos[i, 0] - x0) / cell)) * nj
+             + np.int64(np.floor((pos[i, 1] - y0) / cell)))
+        # depth over the largest depth: color_values' normalisation (all 0 in one layer)
+        v = (top[k] - pos[i, 2]) / deepest if deepest > 0.0 else 0.0
+        j, exact = _map_segment(v, nodes)
+        rgb = np.uint32(0)
+        for c in range(3):  # 0x00RRGGBB, msg_adapters.pack_rgb's packing
+            rgb = (rgb << np.uint32(8)) | np.uint32(
+                _map_channel(v, j, exact, nodes, values, slopes, c))
+        u32[i, 3] = rgb
+        if speed_col >= 0:
+            # (vx^2 + vz^2) + vy^2: the order of np.einsum('ij,ij->i') (outputs.speeds), whose
+            # SIMD reduction adds lane 2 to lane 0 first; the float32 speed keeps its bits.
+            s = np.float32(np.sqrt((vel[i, 0] * vel[i, 0] + vel[i, 2] * vel[i, 2])
+                                   + vel[i, 1] * vel[i, 1]))
+            f32[i, speed_col] = s
+            nonfinite += not np.isfinite(s)
+        bad += nonfinite
+    return 1 if bad == 0 else 0
 
 
 def map_slopes(nodes: np.ndarray, values: np.ndarray) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import numpy as np
@@ -72,6 +73,16 @@ def particle_columns(sim: Simulator, fields: tuple[str, ...], color_mode: str,
             out['rgb'] = particle_rgb(sim, color_mode, color_max, speed)
         if speed is not None:
             out['speed'] = speed.astype(np.float32)
+    extra = extra_columns(sim, fields)
+    if extra:
+        out['extra'] = extra
+    return out
+
+
+def extra_columns(sim: Simulator, fields: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The cloud's columns after x, y, z, rgb, speed that ``fields`` asks for, in order."""
+    st = sim.state
+    n = st.n
     extra: dict[str, np.ndarray] = {}
     if 'velocity' in fields:
         for c, name in enumerate(('vx', 'vy', 'vz')):
@@ -83,17 +94,51 @@ def particle_columns(sim: Simulator, fields: tuple[str, ...], color_mode: str,
     if 'spin' in fields:  # angular speed |omega| [rad/s]
         w = st.omega[:n]
         extra['spin'] = np.sqrt(np.einsum('ij,ij->i', w, w)).astype(np.float32)
-    if extra:
-        out['extra'] = extra
-    return out
+    return extra
 
 
 def particle_cloud(types: ma.MessageTypes, header: Any, sim: Simulator,
                    fields: tuple[str, ...], color_mode: str, color_max: float) -> Any:
     """The `particles` PointCloud2 (world frame positions, stable id order)."""
+    msg = _depth_cloud(types, header, sim, fields, color_mode)
+    if msg is not None:
+        return msg
     cols = particle_columns(sim, fields, color_mode, color_max)
     pos = cols.pop('pos')
     return ma.particle_cloud(types, header, pos, **cols)
+
+
+def _depth_cloud(types: ma.MessageTypes, header: Any, sim: Simulator, fields: tuple[str, ...],
+                 color_mode: str) -> Any:
+    """The cloud of water coloured by depth (the default), its records written by one kernel
+    straight into the message's data; None when that is not the cloud asked for (the
+    columns of particle_columns then). Same bytes as particle_columns + ma.particle_cloud:
+    the kernel computes each number their way (test_water_cloud checks it)."""
+    fluid = sim.fluid
+    st = sim.state
+    n = st.n
+    if (fluid is None or 'rgb' not in fields or n == 0 or sys.byteorder != 'little'
+            or fluid.ctx.state is not st
+            or (fluid.ctx.cfg.fluid_color if color_mode == 'auto' else color_mode) != 'depth'):
+        return None
+    f4 = np.dtype('<f4')
+    extra = extra_columns(sim, fields)
+    layout = ma.cloud_layout([('x', f4), ('y', f4), ('z', f4), (ma.RGB_FIELD, f4)]
+                             + ([('speed', f4)] if 'speed' in fields else [])
+                             + [(name, arr.dtype) for name, arr in extra.items()])
+    data, view = ma.cloud_buffer(types, layout, n)
+    words = view.view(np.uint32).reshape(n, layout.itemsize // 4)
+    dense = fluid.depth_cloud(words.view(np.float32), words,
+                              4 if 'speed' in fields else -1)
+    if dense < 0:
+        return None
+    points = view.view(layout)
+    for name, arr in extra.items():
+        points[name] = arr
+        if dense and arr.dtype.kind == 'f':
+            dense = int(np.isfinite(arr).all())
+    del points, words, view  # the container alone holds the bytes now
+    return ma.cloud_from_buffer(types, header, data, layout, n, bool(dense))
 
 
 def particle_spheres(types: ma.MessageTypes, header: Any, sim: Simulator, color_mode: str,

@@ -663,3 +663,8 @@ class FluidModel:
     def color_values(self, mode: str | None = None) -> np.ndarray:
         """(n,) float in [0, 1] per particle (the scalar behind colors())."""
         return measures.color_values(self, mode or self.ctx.cfg.fluid_color)
+
+    def depth_cloud(self, f32: np.ndarray, u32: np.ndarray, speed_col: int) -> int:
+        """The cloud records x, y, z, colors('depth') packed, |v| written in one pass (see
+        measures.depth_cloud); 1/0: the floats are all finite or not, -1: nothing written."""
+        return measures.depth_cloud(self, f32, u32, speed_col)

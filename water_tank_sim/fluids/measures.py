@@ -184,17 +184,50 @@ def color_values(model: FluidModel, mode: str) -> np.ndarray:
     return depth / top if top > 0.0 else np.zeros(n)
 
 
+_MAP_ARRAYS: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _map_arrays(mode: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(nodes, values, slopes) of the mode's colour map, for cloudcols.map_colors."""
+    got = _MAP_ARRAYS.get(mode)
+    if got is None:
+        from ..cloudcols import map_slopes  # kernels: see color_values
+
+        cmap = SPEED_MAP if mode == 'speed' else DEPTH_MAP
+        nodes = np.ascontiguousarray(cmap[:, 0])
+        values = np.ascontiguousarray(cmap[:, 1:])
+        got = _MAP_ARRAYS[mode] = (nodes, values, map_slopes(nodes, values))
+    return got
+
+
 def colors(model: FluidModel, mode: str) -> np.ndarray:
     """(n, 3) uint8 RGB from color_values through a water-like colour map."""
-    from ..cloudcols import map_colors, map_slopes  # kernels: see color_values
+    from ..cloudcols import map_colors  # a kernel: see color_values
 
     vals = color_values(model, mode)
-    cmap = SPEED_MAP if mode == 'speed' else DEPTH_MAP
-    nodes = np.ascontiguousarray(cmap[:, 0])
-    values = np.ascontiguousarray(cmap[:, 1:])
     rgb = np.empty((len(vals), 3), np.uint8)
-    map_colors(vals, nodes, values, map_slopes(nodes, values), rgb)
+    map_colors(vals, *_map_arrays(mode), rgb)
     return rgb
+
+
+def depth_cloud(model: FluidModel, f32: np.ndarray, u32: np.ndarray, speed_col: int) -> int:
+    """Write the cloud records of the n particles coloured by depth (colors(model, 'depth'),
+    packed 0x00RRGGBB) in one pass: x, y, z [m, world] float32 in words 0..2, the colour in
+    word 3, |v| [m/s] float32 in word speed_col if >= 0.
+
+    Args:
+        f32 (n, k) float32, u32 (n, k) uint32: views of the same records (k words a point).
+
+    Returns:
+        1 if every x, y, z (and speed) is finite, 0 if not; -1 when a position is not finite
+        (nothing written; colors' passes are the reference then).
+    """
+    from ..cloudcols import depth_cloud as kernel  # a kernel: see color_values
+
+    st = model.ctx.state
+    n = st.n
+    return int(kernel(st.pos[:n], st.vel[:n], SURFACE_CELL * model.spacing,
+                      _map_arrays('depth'), f32, u32, speed_col))
 
 
 def depth_profile(model: FluidModel, bins: int = 4) -> dict[str, np.ndarray]:
