@@ -55,7 +55,7 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
-from water_tank_sim import octree, scenes
+from water_tank_sim import heap, octree, scenes
 from water_tank_sim.config import make_config
 from water_tank_sim.fluids.names import MODEL_SUFFIX, scene_name
 from water_tank_sim.quaternion import quat_from_axis_angle
@@ -718,6 +718,8 @@ def main(argv: list[str] | None = None) -> int:
                 f'{", ".join(SECTIONS)}')
     if args.no_startup:
         only.discard('startup')
+    # The node's malloc policy (node.main), so the tick and cloud figures are the node's.
+    heap.keep_freed_memory()
     t_all = time.perf_counter()
     search_n = [2000, 10000] if args.quick else [10_000, 100_000, 1_000_000]
     # A 1M-particle fluid tick takes about a minute (x2 models x2 threads x repeats): at 1M

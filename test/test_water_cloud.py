@@ -2,6 +2,9 @@
 the straightforward numpy build: column tops by sorting, np.interp colours, einsum speeds,
 float32 casts and a structured array."""
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -101,3 +104,9 @@ def test_nan_position_writes_nothing():
     words = np.zeros((n, 5), np.uint32)
     assert sim.fluid.depth_cloud(words.view(np.float32), words, 4) == -1
     assert not words.any()
+
+
+def test_heap_policy_is_set_on_glibc():
+    """node.main's malloc thresholds take (Linux with glibc, this project's target)."""
+    code = 'from water_tank_sim import heap; raise SystemExit(0 if heap.keep_freed_memory() else 1)'
+    assert subprocess.run([sys.executable, '-c', code], check=False).returncode == 0

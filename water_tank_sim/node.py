@@ -36,7 +36,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 import msg_adapters as ma
 
-from . import jitcache, live, realtime
+from . import heap, jitcache, live, realtime
 from .commands import pose_target, spawn_cloud_arrays
 from .config import SPEC_BY_NAME, SPECS, Config, ParamSpec, coerce, make_config
 from .errors import ConfigError, InputError
@@ -725,6 +725,7 @@ class WaterTankNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of `water-tank-sim` / `ros2 run water_tank_sim water_tank_sim`."""
+    heap.keep_freed_memory()  # a tick's megabytes stay mapped for the next (heap.py)
     rclpy.init(args=args)
     node = None
     try:
