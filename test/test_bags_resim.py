@@ -93,6 +93,24 @@ def test_a_format_1_bag_resims_under_its_scenes_new_names(tmp_path):
         make_config({'scene': 'tilt_flip'})
 
 
+def test_a_flip_bag_from_before_the_parallel_transfers_is_refused_with_the_reason(tmp_path):
+    """Format 3 recorded flip before its P2G summed by slabs: resim says so instead of
+    reporting a mismatch; the same bag marked today's format re-simulates."""
+    from water_tank_sim.bags.layout import FORMAT_3
+
+    bag = tmp_path / 'flip'
+    assert cli.main(['run', '--scene', 'tilt', '--duration', '0.1', '--set', 'radius=0.05',
+                     '--bag', str(bag)]) == 0
+    assert resim(bag).ok
+    meta = load_metadata(bag / 'metadata.yaml')
+    payload = json.loads(meta['custom_data'][CUSTOM_DATA_KEY])
+    payload['format'] = FORMAT_3
+    meta['custom_data'][CUSTOM_DATA_KEY] = json.dumps(payload)
+    dump_metadata(bag, meta)
+    with pytest.raises(ResimError, match="before flip's particle-to-grid transfer"):
+        resim(bag)
+
+
 def test_a_ball_bag_from_before_spin_is_refused_with_the_reason(tmp_path):
     """Format 2 recorded balls without spin: resim says so instead of reporting a mismatch
     (a water bag of format 2 still re-simulates, as the format-1 test shows for format 1)."""

@@ -14,10 +14,13 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
                                 QosTime)
 
 NODE_NAME = 'water_tank_sim'
-FORMAT = 'water_tank_sim.bag/3'  # version of the events / config payloads
-# Format 2: the same payloads, recorded when balls had no spin (their runs cannot be
-# re-simulated today; the water's can). Format 1: as 2, and the water scenes were named for pbf
+FORMAT = 'water_tank_sim.bag/4'  # version of the events / config payloads
+# Format 3: the same payloads, recorded before flip's transfers were parallel (P2G sums each
+# face's terms in another order now: flip's runs cannot be re-simulated bit for bit; pbf's,
+# clavet's and the balls' can). Format 2: as 3, and balls had no spin (their runs cannot be
+# re-simulated today either). Format 1: as 2, and the water scenes were named for pbf
 # (scenes.water.BAG1_NAMES).
+FORMAT_3 = 'water_tank_sim.bag/3'
 FORMAT_2 = 'water_tank_sim.bag/2'
 FORMAT_1 = 'water_tank_sim.bag/1'
 CUSTOM_DATA_KEY = 'water_tank_sim.config'  # metadata.yaml custom_data key of the config JSON
@@ -135,6 +138,6 @@ def qualify(key: str, namespace: str = '/', node: str = NODE_NAME) -> str:
 
 
 __all__ = ['CONFIG', 'CUSTOM_DATA_KEY', 'EVENTS', 'EVENT_KINDS', 'FORMAT', 'FORMAT_1', 'FORMAT_2',
-           'INPUTS', 'INPUT_KINDS', 'KIND_TOPIC', 'NODE_NAME', 'OUTPUTS', 'QOS_CLOCK',
+           'FORMAT_3', 'INPUTS', 'INPUT_KINDS', 'KIND_TOPIC', 'NODE_NAME', 'OUTPUTS', 'QOS_CLOCK',
            'QOS_DEFAULT', 'QOS_EVENTS', 'QOS_INPUT', 'QOS_LATCHED', 'SERVICE_KINDS', 'TOPICS',
            'TOPIC_BY_KEY', 'QosSpec', 'TopicSpec', 'qualify']

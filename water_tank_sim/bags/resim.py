@@ -30,7 +30,7 @@ from ..scenes.water import BAG1_NAMES
 from ..simulator import Simulator
 from .errors import ResimError
 from .info import deserialize, open_bag, read_events, read_payload
-from .layout import EVENT_KINDS, FORMAT_1, FORMAT_2, KIND_TOPIC
+from .layout import EVENT_KINDS, FORMAT_1, FORMAT_2, FORMAT_3, KIND_TOPIC
 from .record import HeadlessRecorder, RunClock
 from .writer import METADATA, load_metadata
 
@@ -171,6 +171,14 @@ class _Run:
                    f'roll and come to rest, so scene {cfg.scene!r} cannot be re-simulated bit '
                    f'for bit from it. Record the run again (`water-tank replay` still plays '
                    f'this bag)')
+            raise ResimError(msg)
+        fluid = self.sim.fluid
+        if self.format in (FORMAT_1, FORMAT_2, FORMAT_3) and fluid is not None \
+                and fluid.name == 'flip':
+            msg = (f'{path}: recorded as {self.format}, before flip\'s particle-to-grid '
+                   f'transfer ran in parallel; it sums in another order now, so flip\'s water '
+                   f'cannot be re-simulated bit for bit from it. Record the run again '
+                   f'(`water-tank replay` still plays this bag)')
             raise ResimError(msg)
         self.clock = RunClock(cfg.rate_hz)
         self.set_options(dict(payload.get('node_options') or {}))
