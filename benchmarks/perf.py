@@ -382,8 +382,16 @@ def bench_startup(timeout: float = 300.0) -> dict:
 
 
 # Issue 18's targets, printed beside the numbers: (row key, comparison, bound).
-WATER_TARGETS = {('tilt', 'still', 20_000): 1.0, ('tilt', 'sloshing', 20_000): 1.0,
-                 ('dam_break', 'released', 20_000): 0.5, ('dam_break', 'released', 100_000): 0.1}
+# issue 32 for flip (16,000 is the tilt default, 128,000 at radius 0.00625; 100,000 gives
+# the dam break's 98,304); pbf's rows carry issue 18's, where it set one
+WATER_TARGETS = {('flip', 'tilt', 'still', 16_000): 3.0, ('flip', 'tilt', 'sloshing', 16_000): 3.0,
+                 ('flip', 'tilt', 'still', 128_000): 1.0,
+                 ('flip', 'tilt', 'sloshing', 128_000): 1.0,
+                 ('flip', 'dam_break', 'released', 20_000): 0.5,
+                 ('flip', 'dam_break', 'released', 100_000): 1.0,
+                 ('pbf', 'tilt', 'still', 16_000): 1.0, ('pbf', 'tilt', 'sloshing', 16_000): 1.0,
+                 ('pbf', 'dam_break', 'released', 20_000): 0.5,
+                 ('pbf', 'dam_break', 'released', 100_000): 0.1}
 PEER_TARGETS = {'PBF': 3.0, 'DFSPH': 2.0}  # ours / SPlisHSPlasH in sim s per wall s, at least
 
 
@@ -599,35 +607,60 @@ def _rtf_row(sim: Simulator, scene: str, state: str, n: int, ticks: int, repeat:
            'n': sim.state.n, 'radius': sim.cfg.radius, 'substeps': float(np.median(subs)),
            'tick_median_s': med, 'cloud_s': cloud, 'rtf_60hz': rtf,
            'us_per_particle_substep': med / sim.state.n / float(np.median(subs)) * 1e6}
-    target = WATER_TARGETS.get((scene, state, n))  # at the sizes the issue names
+    target = WATER_TARGETS.get((row['model'], scene, state, n))  # at the sizes the issues name
     if target is not None:
         row['target'] = f'>= {target:g}x: ' + (
             'met' if rtf >= target else f'{rtf / target:.2f} of it')
     return row
 
 
-def bench_water(tilt_n: int, dam_n: list[int], ticks: int, repeat: int,
+def _same_bits(sim: Simulator, ticks: int = 2) -> bool:
+    """Whether ``ticks`` ticks of copies of ``sim`` on 1 and on 2 threads end bit for bit
+    alike (positions and velocities; sim unchanged)."""
+    out = []
+    for threads in (1, 2):
+        run = copy.deepcopy(sim)
+        run.threads = threads
+        for _ in range(ticks):
+            run.step()
+        n = run.state.n
+        out.append((run.state.pos[:n].copy(), run.state.vel[:n].copy()))
+    return all(np.array_equal(a, b) for a, b in zip(out[0], out[1]))
+
+
+def bench_water(tilt_n: int | list[int], dam_n: list[int], ticks: int, repeat: int,
                 still_s: float = 0.1, slosh_s: float = 0.35,
-                models: tuple[str, ...] = ('pbf', 'flip')) -> list[dict]:
+                models: tuple[str, ...] = ('pbf', 'flip'), pbf_max: int = 100_000) -> list[dict]:
     """Real-time factor at 60 Hz of the water scenes at their run-time defaults: tilt with its
     water still (before the tilt, commanded at ``still_s`` instead of its tilt_time) and
     sloshing (``slosh_s`` after it: the tank has arrived and the water runs up its side), and
     the dam break after the release (peers.T0), each at ~n particles, for each of ``models``
-    that has the scene (flip: ``tilt``; others ``tilt_<model>``)."""
+    that has the scene (flip: ``tilt``; others ``tilt_<model>``; models other than flip only up
+    to ``pbf_max`` particles). flip's rows say whether 1 and 2 threads give the same bits."""
     rows = []
+    sizes = [tilt_n] if isinstance(tilt_n, int) else list(tilt_n)
     for model in models:
         if model_scene('tilt', model) not in scenes.SCENES:
             continue
-        sim = _scaled_sim(model_scene('tilt', model), tilt_n,
-                          {'tilt_time': still_s + ticks / 60.0})
-        rows.append(_rtf_row(sim, 'tilt', 'still', tilt_n, ticks, repeat))
-        sim.run(max(0.0, sim.cfg.tilt_time + slosh_s - sim.time))
-        rows.append(_rtf_row(sim, 'tilt', 'sloshing', tilt_n, ticks, repeat))
+        for n in sizes:
+            if model != 'flip' and n > pbf_max:
+                continue
+            sim = _scaled_sim(model_scene('tilt', model), n,
+                              {'tilt_time': still_s + ticks / 60.0})
+            rows.append(_rtf_row(sim, 'tilt', 'still', n, ticks, repeat))
+            sim.run(max(0.0, sim.cfg.tilt_time + slosh_s - sim.time))
+            rows.append(_rtf_row(sim, 'tilt', 'sloshing', n, ticks, repeat))
+            if model == 'flip':
+                rows[-1]['bits_1_2'] = rows[-2]['bits_1_2'] = _same_bits(sim)
     for model in models:
         for n in dam_n:
+            if model != 'flip' and n > pbf_max:
+                continue
             sim = _scaled_sim(_dam_scene(model), n)
             sim.run(peers.T0)
             rows.append(_rtf_row(sim, 'dam_break', 'released', n, ticks, repeat))
+            if model == 'flip':
+                rows[-1]['bits_1_2'] = _same_bits(sim)
     return rows
 
 
@@ -666,7 +699,7 @@ PEER_COLS = ['who', 'method', 'threads', 'n', 'sim_per_wall', 'over_PBF', 'targe
              'over_DFSPH', 'target_DFSPH', 'steps', 'dt_mean_s', 'sim_s', 'wall_s', 'front_m',
              'note']
 WATER_COLS = ['scene', 'state', 'model', 'n', 'radius', 'substeps', 'tick_median_s', 'cloud_s',
-              'rtf_60hz', 'target', 'us_per_particle_substep']
+              'rtf_60hz', 'target', 'us_per_particle_substep', 'bits_1_2']
 BALL_PEER_COLS = (['who', 'version', 'n', 'dt_s', 'setup_s'] + list(ball_peers.PHASES)
                   + ['total', 'reached_s', 'speed_p90', 'speed_max', 'com_drift_m', 'escaped',
                      'note'])
@@ -825,7 +858,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.quick:
             water = bench_water(1000, [1000], 2, 1, still_s=0.0, slosh_s=0.1)
         else:
-            water = bench_water(20_000, [20_000, 100_000], 6, repeat)
+            water = bench_water([16_000, 128_000], [20_000, 100_000], 6, repeat)
         print('\n## Water at 60 Hz (scenes at their run-time defaults, radius scaled)\n')
         print(_table(water, WATER_COLS))
         md.append('### Water at 60 Hz\n\n' + _table(water, WATER_COLS))

@@ -34,8 +34,9 @@ def test_water_rows_at_a_tiny_size():
         assert 300 <= r['n'] <= 1200
         assert r['rtf_60hz'] > 0 and math.isfinite(r['rtf_60hz'])
         assert r['model'] in perf.water_models()
-    assert all('target' not in r for r in rows)  # the targets are at 20k and 100k
-    assert ('tilt', 'sloshing', 20_000) in perf.WATER_TARGETS
+    assert all('target' not in r for r in rows)  # the targets are at 16k and up
+    assert ('flip', 'tilt', 'sloshing', 128_000) in perf.WATER_TARGETS
+    assert all(r['bits_1_2'] is True for r in rows if r['model'] == 'flip')
 
 
 def test_peer_rows_say_why_when_splishsplash_cannot_run(monkeypatch):
