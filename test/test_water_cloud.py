@@ -110,3 +110,18 @@ def test_heap_policy_is_set_on_glibc():
     """node.main's malloc thresholds take (Linux with glibc, this project's target)."""
     code = 'from water_tank_sim import heap; raise SystemExit(0 if heap.keep_freed_memory() else 1)'
     assert subprocess.run([sys.executable, '-c', code], check=False).returncode == 0
+
+
+def test_column_depths_survive_a_nan_and_a_far_particle():
+    """A NaN position gets a NaN depth and a particle a kilometre away does not grow the bin
+    table without bound; the others keep their depth below their column's top."""
+    from water_tank_sim import cloudcols
+
+    pos = np.array([[0.0, 0.0, 0.0], [0.001, 0.0, 0.2], [np.nan, 0.0, 0.1],
+                    [1000.0, 0.0, 0.5]])
+    out = np.empty(4)
+    cloudcols.column_depths(pos, 0.01, out)
+    assert np.isnan(out[2])
+    assert out[0] == pytest.approx(0.2) and out[1] == 0.0 and out[3] == 0.0
+    cloudcols.column_depths(np.full((3, 3), np.nan), 0.01, out)
+    assert np.isnan(out[:3]).all()

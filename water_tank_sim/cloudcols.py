@@ -6,6 +6,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+MAX_DEPTH_BINS = 4096  # bins per axis of column_depths at most
+
 
 @nb.njit(cache=True, error_model='numpy')
 def speed_colors(vel, n, lo, span, levels, table, speed, rgb):
@@ -39,27 +41,39 @@ def column_depths(pos, cell, out):
     """Depth [m] of each world position (n, 3) below the highest particle of its (x, y) bin
     of edge ``cell`` [m] (the bins of fluids.measures._column_tops), written to out (n,).
     One pass finds each bin's top, one subtracts: the node colours every particle by it
-    every tick."""
+    every tick. A non-finite position gets NaN and takes no bin; bins are widened so that no
+    axis has more than MAX_DEPTH_BINS (a stray particle far away cannot make the table
+    huge)."""
     n = pos.shape[0]
-    x0 = pos[0, 0]
-    y0 = pos[0, 1]
+    x0 = np.inf
+    y0 = np.inf
+    x1 = -np.inf
+    y1 = -np.inf
     for i in range(n):
-        x0 = min(x0, pos[i, 0])
-        y0 = min(y0, pos[i, 1])
-    ni = 0
-    nj = 0
-    for i in range(n):
-        ni = max(ni, np.int64(np.floor((pos[i, 0] - x0) / cell)) + 1)
-        nj = max(nj, np.int64(np.floor((pos[i, 1] - y0) / cell)) + 1)
+        if np.isfinite(pos[i, 0]) and np.isfinite(pos[i, 1]) and np.isfinite(pos[i, 2]):
+            x0 = min(x0, pos[i, 0])
+            y0 = min(y0, pos[i, 1])
+            x1 = max(x1, pos[i, 0])
+            y1 = max(y1, pos[i, 1])
+    if x0 > x1:  # no finite position
+        out[:n] = np.nan
+        return
+    cell = max(cell, (x1 - x0) / (MAX_DEPTH_BINS - 1), (y1 - y0) / (MAX_DEPTH_BINS - 1))
+    ni = np.int64(np.floor((x1 - x0) / cell)) + 1
+    nj = np.int64(np.floor((y1 - y0) / cell)) + 1
     top = np.full(ni * nj, -np.inf)
     key = np.empty(n, np.int64)
     for i in range(n):
-        k = (np.int64(np.floor((pos[i, 0] - x0) / cell)) * nj
-             + np.int64(np.floor((pos[i, 1] - y0) / cell)))
+        if not (np.isfinite(pos[i, 0]) and np.isfinite(pos[i, 1]) and np.isfinite(pos[i, 2])):
+            key[i] = -1
+            continue
+        bi = min(np.int64(np.floor((pos[i, 0] - x0) / cell)), ni - 1)
+        bj = min(np.int64(np.floor((pos[i, 1] - y0) / cell)), nj - 1)
+        k = bi * nj + bj
         key[i] = k
         top[k] = max(top[k], pos[i, 2])
     for i in range(n):
-        out[i] = top[key[i]] - pos[i, 2]
+        out[i] = top[key[i]] - pos[i, 2] if key[i] >= 0 else np.nan
 
 
 @nb.njit(cache=True, inline='always')
