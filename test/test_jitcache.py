@@ -15,8 +15,17 @@ def test_no_notice_once_a_scene_has_run() -> None:
     assert jitcache.cold_notice(sim.components) is None
 
 
+def test_every_probe_names_a_cached_kernel() -> None:
+    """Each probe resolves to a Numba dispatcher with an on-disk cache (True or False, never
+    None): a renamed or moved kernel would silence the notice."""
+    for comp, (kernels, _) in jitcache.PROBES.items():
+        for module, name in kernels:
+            assert jitcache._is_cached(module, name) is not None, (comp, module, name)
+
+
 def test_notice_names_the_cold_components_and_a_time(monkeypatch) -> None:
-    monkeypatch.setattr(jitcache, '_is_cached', lambda module, name: module != 'fluids.flip')
+    monkeypatch.setattr(jitcache, '_is_cached',
+                        lambda module, name: not module.startswith('fluids.'))
     text = jitcache.cold_notice(('gravity', 'walls', 'tank_motion', 'flip'))
     assert text is not None and 'flip' in text and 'first start only' in text
     assert '~60 s' in text and 'walls' not in text  # a water model runs its own walls

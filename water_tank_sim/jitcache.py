@@ -22,8 +22,8 @@ PROBES: dict[str, tuple[tuple[tuple[str, str], ...], float]] = {
     'contacts': ((('balls', 'solve_contacts'), ('balls', 'pair_contacts'),
                   ('balls', 'height_order')), 30.0),
     'walls': ((('walls', 'wall_contacts'),), 5.0),
-    'flip': ((('fluids.flip', 'p2g_all'), ('fluids.flip', 'g2p_advect'),
-              ('fluids.flip', 'pcg')), 60.0),
+    'flip': ((('fluids.transfers', 'p2g_slabs'), ('fluids.transfers', 'g2p_advect'),
+              ('fluids.flip', 'solve_pressure')), 60.0),
     'pbf': ((('fluids.pbf', 'pbf_lambda'), ('fluids.pbf', 'pbf_delta')), 35.0),
     'clavet': ((('fluids.clavet', 'clavet_density'), ('fluids.clavet', 'clavet_relax')), 25.0),
 }
