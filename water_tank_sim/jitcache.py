@@ -23,7 +23,7 @@ PROBES: dict[str, tuple[tuple[tuple[str, str], ...], float]] = {
                   ('balls', 'height_order')), 30.0),
     'walls': ((('walls', 'wall_contacts'),), 5.0),
     'flip': ((('fluids.flip', 'p2g_all'), ('fluids.flip', 'g2p_advect'),
-              ('fluids.flip', 'pcg')), 60.0),
+              ('fluids.pressure', 'pcg')), 60.0),
     'pbf': ((('fluids.pbf', 'pbf_lambda'), ('fluids.pbf', 'pbf_delta')), 35.0),
     'clavet': ((('fluids.clavet', 'clavet_density'), ('fluids.clavet', 'clavet_relax')), 25.0),
 }

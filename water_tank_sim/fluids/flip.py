@@ -23,7 +23,8 @@
 #   5. solid faces (the box walls) take the wall's normal velocity, v_wall(x) = v + omega x
 #      (x - c) in tank axes (free slip: the tangential components are left free)
 #   6. pressure projection: -lap q = s - div u on fluid cells (q = p dt / rho0), Neumann at the
-#      walls, MIC(0)-preconditioned CG (Bridson Sec. 5.2, tuning 0.97), serial: deterministic.
+#      walls, MIC(0)-preconditioned CG (Bridson Sec. 5.2, tuning 0.97), serial: deterministic
+#      (pressure.py)
 #      s is the volume-drift target: s = cfg.flip_drift (rho_c / rho_rest - 1) / dt (drift_target:
 #      the positive part only in cells at the surface, which are part-filled by nature)
 #      where rho_c is the particles' trilinear weight at the cell centre over its rest value
@@ -58,19 +59,13 @@ import numpy as np
 from ..errors import ConfigError
 from ..walls import clamp_inside
 from .base import FluidModel
+from .pressure import _theta, new_pressure, solve_pressure
 
 if TYPE_CHECKING:
     from .context import FluidContext
 
 NO_CLEAR = np.empty(0)  # clamp_inside records no clearances here
-THETA_MIN = 1e-3     # ghost fluid: smallest surface fraction (a floor against 1 / 0; a larger one
-# puts the surface of a cell whose centre lies on it above the centre but beside it at the
-# centre, and that inconsistency drives currents of ~ 2 g dt THETA_MIN along the surface)
 EXTRAPOLATE_LAYERS = 2  # face layers the velocity is extended into the air
-MIC_TUNING = 0.97    # modified incomplete Cholesky (Bridson Sec. 5.2)
-MIC_SAFETY = 0.25
-PCG_TOL = 1e-6       # relative residual (max norm) of the pressure solve
-PCG_MAX_ITER = 400
 BLOCK = 256          # particles a parallel task takes in the particle passes
 # Cells below which the grid passes (level set, drift target, extrapolation) run on one
 # thread: on a small grid the second thread's wake-up after the serial pressure solve and
@@ -326,13 +321,6 @@ def drift_target(phi, dens, gain, target):
                 target[i, j, k] = gain * (e if inner else max(e, 0.0))
 
 
-@nb.njit(cache=True, inline='always')
-def _theta(phi_in, phi_out):
-    """Ghost fluid: the fraction of the way from a fluid centre (phi_in < 0) to an air centre
-    (phi_out >= 0) at which phi is zero, at least THETA_MIN."""
-    return max(phi_in / (phi_in - phi_out), THETA_MIN)
-
-
 # ----------------------------------------------------------------------------- boundary
 @nb.njit(cache=True)
 def wall_faces(faces, grid, motion):
@@ -394,217 +382,6 @@ def divergence_rhs(faces, grid, phi, target, rhs):
                     rhs[i, j, k] = target[i, j, k] - div
                 else:
                     rhs[i, j, k] = 0.0
-
-
-class Cells(NamedTuple):
-    """The fluid cells (phi < 0) numbered in (i, j, k) order, the pressure unknowns: index
-    (nx, ny, nz) int64 a cell's number or -1; ijk (cells, 3) int64 a number's cell; nbr (cells,
-    6) int64 the numbers of its -x, +x, -y, +y, -z, +z neighbours (-1: wall or air)."""
-
-    index: np.ndarray
-    ijk: np.ndarray
-    nbr: np.ndarray
-
-
-@nb.njit(cache=True)
-def number_cells(phi, cells):
-    """Fill ``cells`` (Cells) from phi; returns the number of fluid cells m."""
-    index = cells.index
-    ijk = cells.ijk
-    nbr = cells.nbr
-    nx, ny, nz = phi.shape
-    m = 0
-    for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
-                if phi[i, j, k] < 0.0:
-                    index[i, j, k] = m
-                    ijk[m, 0] = i
-                    ijk[m, 1] = j
-                    ijk[m, 2] = k
-                    m += 1
-                else:
-                    index[i, j, k] = -1
-    for c in range(m):
-        i = ijk[c, 0]
-        j = ijk[c, 1]
-        k = ijk[c, 2]
-        nbr[c, 0] = index[i - 1, j, k] if i > 0 else -1
-        nbr[c, 1] = index[i + 1, j, k] if i + 1 < nx else -1
-        nbr[c, 2] = index[i, j - 1, k] if j > 0 else -1
-        nbr[c, 3] = index[i, j + 1, k] if j + 1 < ny else -1
-        nbr[c, 4] = index[i, j, k - 1] if k > 0 else -1
-        nbr[c, 5] = index[i, j, k + 1] if k + 1 < nz else -1
-    return m
-
-
-@nb.njit(cache=True)
-def build_matrix(phi, grid, cells, m, diag, off):
-    """The 7-point matrix of -lap on the m fluid cells: diag (m,), off (m, 3) the coupling to
-    the +x, +y, +z neighbour (negative, 0 unless it is fluid). Walls: no term (Neumann); air:
-    the ghost-fluid term 1 / (h^2 theta) on the diagonal."""
-    h = grid.h
-    nx, ny, nz = phi.shape
-    ijk = cells.ijk
-    inv = (1.0 / (h[0] * h[0]), 1.0 / (h[1] * h[1]), 1.0 / (h[2] * h[2]))
-    for c in range(m):
-        i = ijk[c, 0]
-        j = ijk[c, 1]
-        k = ijk[c, 2]
-        pc = phi[i, j, k]
-        d = 0.0
-        for a in range(3):
-            off[c, a] = 0.0
-            for sgn in (-1, 1):
-                ii = i + (sgn if a == 0 else 0)
-                jj = j + (sgn if a == 1 else 0)
-                kk = k + (sgn if a == 2 else 0)
-                if ii < 0 or jj < 0 or kk < 0 or ii >= nx or jj >= ny or kk >= nz:
-                    continue  # a wall: Neumann
-                pn = phi[ii, jj, kk]
-                if pn < 0.0:
-                    d += inv[a]
-                    if sgn > 0:
-                        off[c, a] = -inv[a]
-                else:
-                    d += inv[a] / _theta(pc, pn)
-        diag[c] = d
-
-
-@nb.njit(cache=True)
-def _apply(diag, off, nbr, m, x, out):
-    """out = A x on the m unknowns (A from build_matrix, symmetric)."""
-    for c in range(m):
-        acc = diag[c] * x[c]
-        for a in range(3):
-            up = nbr[c, 2 * a + 1]
-            if up >= 0:
-                acc += off[c, a] * x[up]
-            dn = nbr[c, 2 * a]
-            if dn >= 0:
-                acc += off[dn, a] * x[dn]
-        out[c] = acc
-
-
-@nb.njit(cache=True)
-def mic_precon(diag, off, nbr, m, precon):
-    """MIC(0) preconditioner's inverse diagonal (Bridson, Fig. 5.7)."""
-    for c in range(m):
-        d = diag[c]
-        if d == 0.0:
-            precon[c] = 0.0
-            continue
-        e = d
-        for a in range(3):
-            dn = nbr[c, 2 * a]
-            if dn >= 0:
-                t = off[dn, a] * precon[dn]
-                e -= t * t + MIC_TUNING * t * (off[dn, (a + 1) % 3] + off[dn, (a + 2) % 3]) \
-                    * precon[dn]
-        if e < MIC_SAFETY * d:
-            e = d
-        precon[c] = 1.0 / math.sqrt(e)
-
-
-@nb.njit(cache=True)
-def _precondition(diag, off, nbr, m, precon, r, tmp, z):
-    """z = M^-1 r with the MIC(0) factor (forward then backward substitution)."""
-    for c in range(m):
-        if diag[c] == 0.0:
-            tmp[c] = 0.0
-            continue
-        t = r[c]
-        for a in range(3):
-            dn = nbr[c, 2 * a]
-            if dn >= 0:
-                t -= off[dn, a] * precon[dn] * tmp[dn]
-        tmp[c] = t * precon[c]
-    for c in range(m - 1, -1, -1):
-        if diag[c] == 0.0:
-            z[c] = 0.0
-            continue
-        t = tmp[c]
-        pc = precon[c]
-        for a in range(3):
-            up = nbr[c, 2 * a + 1]
-            if up >= 0:
-                t -= off[c, a] * pc * z[up]
-        z[c] = t * pc
-
-
-@nb.njit(cache=True)
-def _dot(a, b, m):
-    acc = 0.0
-    for i in range(m):
-        acc += a[i] * b[i]
-    return acc
-
-
-@nb.njit(cache=True)
-def _absmax(a, m):
-    out = 0.0
-    for i in range(m):
-        out = max(out, abs(a[i]))
-    return out
-
-
-@nb.njit(cache=True)
-def pcg(diag, off, nbr, m, rhs, q, work):
-    """Solve A q = rhs on the m unknowns by MIC(0)-preconditioned conjugate gradients
-    (Bridson, Fig. 5.4), serial (fixed order: deterministic); work (5, cells) scratch.
-    Returns the iterations used."""
-    r = work[0]
-    precon = work[1]
-    tmp = work[2]
-    z = work[3]
-    s = work[4]
-    for c in range(m):
-        q[c] = 0.0
-        r[c] = rhs[c]
-    scale = _absmax(r, m)
-    if scale == 0.0:
-        return 0
-    mic_precon(diag, off, nbr, m, precon)
-    _precondition(diag, off, nbr, m, precon, r, tmp, z)
-    for c in range(m):
-        s[c] = z[c]
-    sigma = _dot(z, r, m)
-    for it in range(1, PCG_MAX_ITER + 1):
-        _apply(diag, off, nbr, m, s, z)
-        denom = _dot(z, s, m)
-        if denom == 0.0:
-            return it
-        alpha = sigma / denom
-        for c in range(m):
-            q[c] += alpha * s[c]
-            r[c] -= alpha * z[c]
-        if _absmax(r, m) <= PCG_TOL * scale:
-            return it
-        _precondition(diag, off, nbr, m, precon, r, tmp, z)
-        sigma_new = _dot(z, r, m)
-        beta = sigma_new / sigma
-        for c in range(m):
-            s[c] = z[c] + beta * s[c]
-        sigma = sigma_new
-    return PCG_MAX_ITER
-
-
-@nb.njit(cache=True)
-def solve_pressure(phi, grid, cells, rhs, q, diag, off, work):
-    """q on the grid [m^2/s] from -lap q = rhs on the fluid cells (0 elsewhere): numbers the
-    cells, builds the matrix and runs pcg on the unknowns. Returns (iterations, fluid cells)."""
-    m = number_cells(phi, cells)
-    build_matrix(phi, grid, cells, m, diag, off)
-    ijk = cells.ijk
-    b = work[5]
-    x = work[6]
-    for c in range(m):
-        b[c] = rhs[ijk[c, 0], ijk[c, 1], ijk[c, 2]]
-    its = pcg(diag, off, cells.nbr, m, b, x, work)
-    q[:] = 0.0
-    for c in range(m):
-        q[ijk[c, 0], ijk[c, 1], ijk[c, 2]] = x[c]
-    return its, m
 
 
 @nb.njit(cache=True)
@@ -951,12 +728,7 @@ class FLIP(FluidModel):
         self.target = np.zeros((nx, ny, nz))
         self.rhs = np.zeros((nx, ny, nz))
         self.q = np.zeros((nx, ny, nz))
-        total = nx * ny * nz
-        self.cells = Cells(np.full((nx, ny, nz), -1, np.int64), np.zeros((total, 3), np.int64),
-                           np.zeros((total, 6), np.int64))
-        self.diag = np.zeros(total)
-        self.off = np.zeros((total, 3))
-        self.work = np.zeros((7, total))
+        self.solver = new_pressure((nx, ny, nz))  # the pressure solve's arrays
         # the trilinear weight a cell centre gets from water at rest: particles per cell
         self.rest_weight = float(np.prod(self.grid.h)) / self.spacing ** 3
         self.last_pcg_iterations = 0
@@ -1025,7 +797,7 @@ class FLIP(FluidModel):
             drift_target(self.phi, dens, cfg.flip_drift / dt, self.target)
             divergence_rhs(self.faces, grid, self.phi, self.target, self.rhs)
             self.last_pcg_iterations, self.fluid_cells = solve_pressure(
-                self.phi, grid, self.cells, self.rhs, self.q, self.diag, self.off, self.work)
+                self.phi, grid.h, self.rhs, self.q, 0.0, self.solver)
             subtract_gradient(self.faces, grid, self.phi, self.q, self.valid)
             for a in range(3):
                 ballistic_faces(self.valid[a], self.wsum[a], a, self.scratch[a])
