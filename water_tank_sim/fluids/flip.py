@@ -3,7 +3,8 @@
 # Method: a hybrid particle-grid solver (Zhu & Bridson 2005, "Animating sand as a fluid";
 # Bridson, "Fluid Simulation for Computer Graphics", 2nd ed. 2015, ch. 2-7), with the affine
 # particle-in-cell transfers of Jiang et al. 2015 ("The affine particle-in-cell method",
-# ACM TOG 34(4)) and an optional FLIP blend. Per substep dt (no grid state between substeps):
+# ACM TOG 34(4)) and an optional FLIP blend. Per substep dt (the only grid state kept between
+# substeps is the last q, the pressure solve's initial guess):
 #   1. a MAC grid on the tank's box at its current pose (tank axes, cells of about
 #      cfg.flip_cell_ratio particle spacings, sized to divide the box exactly); particles go to
 #      tank coordinates p = R^T (x - c), their world velocities to tank axes u = R^T v (the
@@ -23,8 +24,8 @@
 #   5. solid faces (the box walls) take the wall's normal velocity, v_wall(x) = v + omega x
 #      (x - c) in tank axes (free slip: the tangential components are left free)
 #   6. pressure projection: -lap q = s - div u on fluid cells (q = p dt / rho0), Neumann at the
-#      walls, MIC(0)-preconditioned CG (Bridson Sec. 5.2, tuning 0.97), serial: deterministic
-#      (pressure.py)
+#      walls, MIC(0)-preconditioned CG (Bridson Sec. 5.2, tuning 0.97), serial: deterministic;
+#      warm-started from the last substep's q rescaled by dt / dt_prev (pressure.py)
 #      s is the volume-drift target: s = cfg.flip_drift (rho_c / rho_rest - 1) / dt (drift_target:
 #      the positive part only in cells at the surface, which are part-filled by nature)
 #      where rho_c is the particles' trilinear weight at the cell centre over its rest value
@@ -728,7 +729,9 @@ class FLIP(FluidModel):
         self.target = np.zeros((nx, ny, nz))
         self.rhs = np.zeros((nx, ny, nz))
         self.q = np.zeros((nx, ny, nz))
-        self.solver = new_pressure((nx, ny, nz))  # the pressure solve's arrays
+        # the pressure solve's arrays; with q and _dt_prev the state it starts the next from
+        self.solver = new_pressure((nx, ny, nz))
+        self._dt_prev = 0.0
         # the trilinear weight a cell centre gets from water at rest: particles per cell
         self.rest_weight = float(np.prod(self.grid.h)) / self.spacing ** 3
         self.last_pcg_iterations = 0
@@ -740,6 +743,9 @@ class FLIP(FluidModel):
         self._affine_rot = None
         self._affine_n = 0
         self.last_pcg_iterations = 0
+        self.q[:] = 0.0
+        self.solver = new_pressure(self.q.shape)
+        self._dt_prev = 0.0
 
     def max_substep(self, speed: float) -> float:
         """Grid CFL: dt <= cfg.flip_cfl min(h) / speed [s] (speed: fluid plus wall, m/s)."""
@@ -796,8 +802,11 @@ class FLIP(FluidModel):
                               self.phi)
             drift_target(self.phi, dens, cfg.flip_drift / dt, self.target)
             divergence_rhs(self.faces, grid, self.phi, self.target, self.rhs)
+            # warm start: the last substep's q at the pressure it stood for (q = p dt / rho0)
+            warm = dt / self._dt_prev if self._dt_prev > 0.0 else 0.0
             self.last_pcg_iterations, self.fluid_cells = solve_pressure(
-                self.phi, grid.h, self.rhs, self.q, 0.0, self.solver)
+                self.phi, grid.h, self.rhs, self.q, warm, self.solver)
+            self._dt_prev = dt
             subtract_gradient(self.faces, grid, self.phi, self.q, self.valid)
             for a in range(3):
                 ballistic_faces(self.valid[a], self.wsum[a], a, self.scratch[a])
