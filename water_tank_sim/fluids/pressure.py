@@ -40,6 +40,7 @@ MIC_SAFETY = 0.25
 PCG_TOL = 1e-6       # residual (max norm) relative to max |rhs|
 PCG_MAX_ITER = 400
 PIPE = 8             # x-slabs whose cells are dealt out together (independent chains)
+CHECK_MARGIN = 100.0  # max |r| is computed once its estimate is within this factor of the goal
 
 
 class Pressure(NamedTuple):
@@ -316,39 +317,38 @@ def _image(ps, inv, m, vecs):
 
 
 @nb.njit(cache=True, inline='always')
-def _advance_cell(ps, inv, c, alpha, vecs):
-    """_advance at unknown c; returns (|r_c|, rh_c e_c rh_c)."""
+def _advance_cell(ps, c, alpha, vecs):
+    """_advance at unknown c; returns rh_c e_c rh_c."""
     x, rh, t, vp = vecs
-    e = ps.e[c]
     x[c] += alpha * t[c]
     rc = rh[c] - alpha * (t[c] + vp[c])
     rh[c] = rc
-    return abs(e * rc - _lower(rh, ps.lo, c, inv)), e * rc * rc
+    return ps.e[c] * rc * rc
 
 
 @nb.njit(cache=True)
-def _advance(ps, inv, m, alpha, vecs):
-    """x += alpha t, rh -= alpha B p and, in the same pass, the true residual r = P rh (its
-    lower neighbours' rh are updated before it); vecs (x, rh, t, v'). Returns (max |r|,
-    rh . E rh)."""
-    big = 0.0
+def _advance(ps, m, alpha, vecs):
+    """x += alpha t, rh -= alpha B p; vecs (x, rh, t, v'). Returns rh . E rh."""
     d0 = d1 = d2 = d3 = 0.0  # as in _image
     top = m - m % 4
     for c in range(0, top, 4):
-        a0, s0 = _advance_cell(ps, inv, c, alpha, vecs)
-        a1, s1 = _advance_cell(ps, inv, c + 1, alpha, vecs)
-        a2, s2 = _advance_cell(ps, inv, c + 2, alpha, vecs)
-        a3, s3 = _advance_cell(ps, inv, c + 3, alpha, vecs)
-        big = max(big, max(max(a0, a1), max(a2, a3)))
-        d0 += s0
-        d1 += s1
-        d2 += s2
-        d3 += s3
+        d0 += _advance_cell(ps, c, alpha, vecs)
+        d1 += _advance_cell(ps, c + 1, alpha, vecs)
+        d2 += _advance_cell(ps, c + 2, alpha, vecs)
+        d3 += _advance_cell(ps, c + 3, alpha, vecs)
     for c in range(top, m):
-        a0, s0 = _advance_cell(ps, inv, c, alpha, vecs)
-        big = max(big, a0)
-        d0 += s0
-    return big, (d0 + d1) + (d2 + d3)
+        d0 += _advance_cell(ps, c, alpha, vecs)
+    return (d0 + d1) + (d2 + d3)
+
+
+@nb.njit(cache=True)
+def _residual(ps, inv, m, rh):
+    """max |r| of A's residual r = P rh."""
+    lo, e = ps.lo, ps.e
+    big = 0.0
+    for c in range(m):
+        big = max(big, abs(e[c] * rh[c] - _lower(rh, lo, c, inv)))
+    return big
 
 
 @nb.njit(cache=True)
@@ -370,7 +370,7 @@ def pcg(ps, h, m, rhs, x):
     D (Eisenstat 1981, "Efficient implementation of a class of preconditioned conjugate
     gradient methods", SIAM J. Sci. Stat. Comput. 2(1)): the same iterates as PCG on A in
     exact arithmetic, without a product with A per iteration. x follows as x += alpha t; the
-    residual tested is A's, r = P rh."""
+    residual tested is A's, r = P rh (rh: B's)."""
     inv = (1.0 / (h[0] * h[0]), 1.0 / (h[1] * h[1]), 1.0 / (h[2] * h[2]))
     vec = ps.vec
     rh, p, t, vp = vec[0], vec[1], vec[2], vec[3]
@@ -385,13 +385,19 @@ def pcg(ps, h, m, rhs, x):
     _apply(ps, inv, m, x, rh)
     for c in range(m):
         rh[c] = rhs[c] - rh[c]
-    if _absmax(rh, m) <= PCG_TOL * scale:
+    big = _absmax(rh, m)
+    tol = PCG_TOL * scale
+    if big <= tol:
         return 0
     _forward(ps, inv, m, rh, rh)
     e = ps.e
     sigma = 0.0
     for c in range(m):
         sigma += e[c] * rh[c] * rh[c]
+    # max |r| costs a pass of its own; it is computed only once sigma = rh . E rh, scaled by
+    # the ratio max |r|^2 / sigma of the last time it was, says it may be within CHECK_MARGIN
+    # of the tolerance. The decision to stop is always made on max |r| itself.
+    ratio = big * big / sigma if sigma > 0.0 else 0.0
     p[:m] = 0.0
     beta = 0.0
     for it in range(1, PCG_MAX_ITER + 1):
@@ -399,9 +405,12 @@ def pcg(ps, h, m, rhs, x):
         denom = _image(ps, inv, m, (p, t, vp))
         if denom == 0.0:
             return it
-        big, sigma_new = _advance(ps, inv, m, sigma / denom, (x, rh, t, vp))
-        if big <= PCG_TOL * scale:
-            return it
+        sigma_new = _advance(ps, m, sigma / denom, (x, rh, t, vp))
+        if ratio * sigma_new <= (CHECK_MARGIN * tol) ** 2:
+            big = _residual(ps, inv, m, rh)
+            if big <= tol:
+                return it
+            ratio = big * big / sigma_new if sigma_new > 0.0 else 0.0
         beta = sigma_new / sigma
         sigma = sigma_new
     return PCG_MAX_ITER
