@@ -5,7 +5,7 @@ conjugate gradients (Bridson, "Fluid Simulation for Computer Graphics", 2nd ed.,
 
 # Order of work. MIC(0)'s triangular solves are chains: an unknown waits for its lower
 # neighbours (-x, -y, -z), and in grid order the -z neighbour is the one just before it, so
-# each cell waited out the latency of the last. The factor is still the one of grid order
+# each cell would wait out the latency of the last. The factor is still the one of grid order
 # (the order MIC(0) is tuned for: other orders cost iterations), but the unknowns are numbered,
 # stored and swept in a different topological order of it: groups of PIPE neighbouring
 # x-slabs are dealt out round-robin, a slab's next cell taken only once the slab before it
@@ -19,6 +19,10 @@ conjugate gradients (Bridson, "Fluid Simulation for Computer Graphics", 2nd ed.,
 # no branches in the loops. The factor is kept as inv_e = 1 / e (Bridson's precon squared),
 # which makes each substitution step one multiply-add per neighbour:
 # M = (E + L) E^-1 (E + L)^T.
+#
+# Iteration. CG runs in Eisenstat's form (pcg): per iteration a backward and a forward
+# substitution and one streaming pass, no product with A; A's residual, which the tolerance
+# is on, is computed only near the goal.
 #
 # Warm start. The grid is fixed in the tank frame, so the last solve's q (rescaled by dt /
 # dt_prev: q = p dt / rho0) is the initial guess on the cells that are still fluid (q is 0
