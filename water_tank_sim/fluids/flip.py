@@ -216,44 +216,51 @@ def _span(box, a, b):
     return box[0, b], box[1, b] + (2 if a == b else 1)
 
 
+@nb.njit(cache=True)
+def _gradient_plane(field, a, i, phi, q, ok, box, h):
+    """subtract_gradient on component a's face plane i (serial)."""
+    last = field.shape[a] - 1
+    j0, j1 = _span(box, a, 1)
+    k0, k1 = _span(box, a, 2)
+    for j in range(j0, j1):
+        for k in range(k0, k1):
+            idx = (i, j, k)[a]
+            if idx == 0 or idx == last:
+                ok[i, j, k] = 1  # a wall face: its velocity is the wall's
+                continue
+            bi = i - (1 if a == 0 else 0)
+            bj = j - (1 if a == 1 else 0)
+            bk = k - (1 if a == 2 else 0)
+            pb = phi[bi, bj, bk]
+            pf = phi[i, j, k]
+            if pb >= 0.0 and pf >= 0.0:
+                continue
+            qb = q[bi, bj, bk]
+            qf = q[i, j, k]
+            if pb < 0.0 and pf < 0.0:
+                grad = (qf - qb) / h[a]
+            elif pb < 0.0:  # air in front: q = 0 at theta of the way
+                grad = -qb / (_theta(pb, pf) * h[a])
+            else:
+                grad = qf / (_theta(pf, pb) * h[a])
+            field[i, j, k] -= grad
+            ok[i, j, k] = 1
+
+
 @nb.njit(cache=True, parallel=True)
 def subtract_gradient(faces, grid, phi, q, valid, box):
     """u -= grad q on every face next to a fluid cell (ghost fluid at the surface) within the
     region box (see _span); marks in valid (a tuple of uint8 arrays, one per component, shaped
     as ``faces``) the faces whose velocity is now defined: those next to fluid and the walls.
-    A face reads its two cells and writes itself: the planes run in parallel."""
+    A face reads its two cells and writes itself: the x planes of all three components run
+    in one parallel loop."""
     h = (grid.h[0], grid.h[1], grid.h[2])
-    for a in range(3):
-        field = faces.u if a == 0 else (faces.v if a == 1 else faces.w)
-        ok = valid[a]
-        last = field.shape[a] - 1
-        i0, i1 = _span(box, a, 0)
-        j0, j1 = _span(box, a, 1)
-        k0, k1 = _span(box, a, 2)
-        for i in nb.prange(i0, i1):
-            for j in range(j0, j1):
-                for k in range(k0, k1):
-                    idx = (i, j, k)[a]
-                    if idx == 0 or idx == last:
-                        ok[i, j, k] = 1  # a wall face: its velocity is the wall's
-                        continue
-                    bi = i - (1 if a == 0 else 0)
-                    bj = j - (1 if a == 1 else 0)
-                    bk = k - (1 if a == 2 else 0)
-                    pb = phi[bi, bj, bk]
-                    pf = phi[i, j, k]
-                    if pb >= 0.0 and pf >= 0.0:
-                        continue
-                    qb = q[bi, bj, bk]
-                    qf = q[i, j, k]
-                    if pb < 0.0 and pf < 0.0:
-                        grad = (qf - qb) / h[a]
-                    elif pb < 0.0:  # air in front: q = 0 at theta of the way
-                        grad = -qb / (_theta(pb, pf) * h[a])
-                    else:
-                        grad = qf / (_theta(pf, pb) * h[a])
-                    field[i, j, k] -= grad
-                    ok[i, j, k] = 1
+    fields = (faces.u, faces.v, faces.w)
+    i0, i1 = _span(box, 0, 0)  # u's planes; v's and w's stop one short
+    for i in nb.prange(i0, i1):
+        for a in range(3):
+            if i < _span(box, a, 0)[1]:
+                _gradient_plane(fields[a], a, i, phi, q, valid[a], box, h)
 
 
 @nb.njit(cache=True)
@@ -293,22 +300,28 @@ def _extend_plane(field, ok, i, mark, box_jk):
 
 
 @nb.njit(cache=True, parallel=True)
-def extrapolate(field, ok, layers, scratch, box, axis):
-    """Extend the face velocities marked ok into the others within the region box (component
-    ``axis``'s faces, see _span), ``layers`` times: an unmarked face next to marked ones
-    (6-neighbours, same component) takes their mean. A layer reads only marked faces and
-    writes only unmarked ones, so its planes run in parallel (same bits on any number of
-    threads)."""
-    i0, i1 = _span(box, axis, 0)
-    j0, j1 = _span(box, axis, 1)
-    k0, k1 = _span(box, axis, 2)
+def extrapolate(fields, valid, layers, scratch, box):
+    """Extend the face velocities marked valid into the others within the region box (see
+    _span), ``layers`` times, for each component (fields, valid, scratch: tuples of the three
+    components' arrays): an unmarked face next to marked ones (6-neighbours, same component)
+    takes their mean. A layer reads only marked faces and writes only unmarked ones, so its
+    planes run in parallel (same bits on any number of threads); the marks it makes join the
+    others after it."""
+    i0, i1 = _span(box, 0, 0)  # u's planes; v's and w's stop one short
     for _ in range(layers):
         for i in nb.prange(i0, i1):
-            scratch[i, j0:j1, k0:k1] = ok[i, j0:j1, k0:k1]
+            for a in range(3):
+                if i < _span(box, a, 0)[1]:
+                    j0, j1 = _span(box, a, 1)
+                    k0, k1 = _span(box, a, 2)
+                    scratch[a][i, j0:j1, k0:k1] = 0
+                    _extend_plane(fields[a], valid[a], i, scratch[a], (j0, j1, k0, k1))
         for i in nb.prange(i0, i1):
-            _extend_plane(field, ok, i, scratch, (j0, j1, k0, k1))
-        for i in nb.prange(i0, i1):
-            ok[i, j0:j1, k0:k1] = scratch[i, j0:j1, k0:k1]
+            for a in range(3):
+                if i < _span(box, a, 0)[1]:
+                    j0, j1 = _span(box, a, 1)
+                    k0, k1 = _span(box, a, 2)
+                    valid[a][i, j0:j1, k0:k1] |= scratch[a][i, j0:j1, k0:k1]
 
 
 @nb.njit(cache=True, inline='always')
@@ -318,40 +331,57 @@ def _inner_ok(ok, i, j, k, axis, last):
     return ok[i, j, k] and w != 0 and w != last
 
 
-@nb.njit(cache=True, parallel=True)
-def ballistic_faces(ok, wsum, axis, near, box):
-    """Mark as ok the faces (within the region box, see _span) that hold particle weight more
-    than one face layer from the ok faces next to fluid (6-neighbours, same component; the
-    wall faces, first and last along ``axis``, do not count): spray and droplets keep their
-    P2G velocity plus gravity, where the faces just above the water take its extension.
-    near: scratch. Two gathers (near, then ok), each a face's own: parallel planes."""
+@nb.njit(cache=True)
+def _near_plane(ok, axis, i, near, box):
+    """ballistic_faces' first gather on component ``axis``'s face plane i: near = some ok face
+    that is not a wall among the face and its 6-neighbours."""
     nx, ny, nz = ok.shape
     last = ok.shape[axis] - 1
-    i0, i1 = _span(box, axis, 0)
     j0, j1 = _span(box, axis, 1)
     k0, k1 = _span(box, axis, 2)
+    for j in range(j0, j1):
+        for k in range(k0, k1):
+            hit = _inner_ok(ok, i, j, k, axis, last)
+            if not hit and i > 0:
+                hit = _inner_ok(ok, i - 1, j, k, axis, last)
+            if not hit and i + 1 < nx:
+                hit = _inner_ok(ok, i + 1, j, k, axis, last)
+            if not hit and j > 0:
+                hit = _inner_ok(ok, i, j - 1, k, axis, last)
+            if not hit and j + 1 < ny:
+                hit = _inner_ok(ok, i, j + 1, k, axis, last)
+            if not hit and k > 0:
+                hit = _inner_ok(ok, i, j, k - 1, axis, last)
+            if not hit and k + 1 < nz:
+                hit = _inner_ok(ok, i, j, k + 1, axis, last)
+            near[i, j, k] = 1 if hit else 0
+
+
+@nb.njit(cache=True, parallel=True)
+def ballistic_faces(valid, wsum, near, box):
+    """Mark as valid the faces (within the region box, see _span) that hold particle weight
+    more than one face layer from the valid faces next to fluid (6-neighbours, same
+    component; the wall faces, first and last along the component's axis, do not count):
+    spray and droplets keep their P2G velocity plus gravity, where the faces just above the
+    water take its extension. valid, wsum, near (scratch): tuples of the three components'
+    arrays. Two gathers (near, then valid), each a face's own: parallel planes."""
+    i0, i1 = _span(box, 0, 0)  # u's planes; v's and w's stop one short
     for i in nb.prange(i0, i1):
-        for j in range(j0, j1):
-            for k in range(k0, k1):
-                hit = _inner_ok(ok, i, j, k, axis, last)
-                if not hit and i > 0:
-                    hit = _inner_ok(ok, i - 1, j, k, axis, last)
-                if not hit and i + 1 < nx:
-                    hit = _inner_ok(ok, i + 1, j, k, axis, last)
-                if not hit and j > 0:
-                    hit = _inner_ok(ok, i, j - 1, k, axis, last)
-                if not hit and j + 1 < ny:
-                    hit = _inner_ok(ok, i, j + 1, k, axis, last)
-                if not hit and k > 0:
-                    hit = _inner_ok(ok, i, j, k - 1, axis, last)
-                if not hit and k + 1 < nz:
-                    hit = _inner_ok(ok, i, j, k + 1, axis, last)
-                near[i, j, k] = 1 if hit else 0
+        for a in range(3):
+            if i < _span(box, a, 0)[1]:
+                _near_plane(valid[a], a, i, near[a], box)
     for i in nb.prange(i0, i1):
-        for j in range(j0, j1):
-            for k in range(k0, k1):
-                if wsum[i, j, k] > 0.0 and not near[i, j, k]:
-                    ok[i, j, k] = 1
+        for a in range(3):
+            if i < _span(box, a, 0)[1]:
+                j0, j1 = _span(box, a, 1)
+                k0, k1 = _span(box, a, 2)
+                ok = valid[a]
+                ws = wsum[a]
+                nr = near[a]
+                for j in range(j0, j1):
+                    for k in range(k0, k1):
+                        if ws[i, j, k] > 0.0 and not nr[i, j, k]:
+                            ok[i, j, k] = 1
 
 
 @nb.njit(cache=True)
@@ -540,14 +570,13 @@ class FLIP(FluidModel):
                 self.phi, grid.h, self.rhs, self.q, warm, self.solver)
             self._dt_prev = dt
             subtract_gradient(self.faces, grid, self.phi, self.q, self.valid, box)
-            for a in range(3):
-                ballistic_faces(self.valid[a], self.wsum[a], a, self.scratch[a], box)
-                extrapolate(self.faces[a], self.valid[a], EXTRAPOLATE_LAYERS, self.scratch[a],
-                            box, a)
-                if blend > 0.0:
-                    self.valid[a][...] = self.wsum[a] > 0.0
-                    extrapolate(self.old[a], self.valid[a], EXTRAPOLATE_LAYERS,
-                                self.scratch[a], box, a)
+            wsum = tuple(self.wsum)
+            ballistic_faces(self.valid, wsum, self.scratch, box)
+            extrapolate(tuple(self.faces), self.valid, EXTRAPOLATE_LAYERS, self.scratch, box)
+            if blend > 0.0:
+                for a in range(3):
+                    self.valid[a][...] = wsum[a] > 0.0
+                extrapolate(tuple(self.old), self.valid, EXTRAPOLATE_LAYERS, self.scratch, box)
         with self.ctx.timer('transfer'):
             tr = Transfer(self.faces, self.old, blend, self.q, dens,
                           (self.rho0 / dt, self.rho0))
