@@ -70,7 +70,6 @@ from .transfers import (Particles, Pose, Transfer, Walls, bin_slabs, g2p_advect,
 if TYPE_CHECKING:
     from .context import FluidContext
 
-NO_OLD = np.empty((0, 0, 0))  # face_velocity keeps no copy (APIC)
 EXTRAPOLATE_LAYERS = 2  # face layers the velocity is extended into the air
 # Cells beyond the particles' own that the face passes after the pressure solve cover. G2P
 # reads the nodes next to a particle's cell and, at the RK2 midpoint, at most a cell further
@@ -84,20 +83,26 @@ GRID_PARALLEL_MIN = 40_000
 
 
 @nb.njit(cache=True, parallel=True)
-def face_velocity(mom, wsum, g_dt, old):
-    """One component's face velocity after P2G, in place: mom / wsum where a face received
-    weight (else 0), copied into ``old`` (FLIP's faces before the forces; an empty array: no
-    copy), then g_dt [m/s] (gravity over the substep, along this component) added to it."""
-    nx, ny, nz = mom.shape
-    keep = old.shape == mom.shape
-    for i in nb.prange(nx):
-        for j in range(ny):
-            for k in range(nz):
-                w = wsum[i, j, k]
-                u = mom[i, j, k] / w if w > 0.0 else 0.0
-                if keep:
-                    old[i, j, k] = u
-                mom[i, j, k] = u + g_dt if w > 0.0 else u
+def face_velocity(mom, wsum, g_dt, old, keep):
+    """The face velocities after P2G, in place (mom, wsum, old: tuples of the three
+    components' arrays): mom / wsum where a face received weight (else 0), copied into old
+    if ``keep`` (FLIP's faces before the forces), then g_dt[a] [m/s] (gravity over the
+    substep along component a) added to it. One parallel loop over x planes."""
+    for i in nb.prange(mom[0].shape[0]):  # u has one plane more than v and w
+        for a in range(3):
+            m = mom[a]
+            if i >= m.shape[0]:
+                continue
+            w = wsum[a]
+            o = old[a]
+            g = g_dt[a]
+            for j in range(m.shape[1]):
+                for k in range(m.shape[2]):
+                    ws = w[i, j, k]
+                    u = m[i, j, k] / ws if ws > 0.0 else 0.0
+                    if keep:
+                        o[i, j, k] = u
+                    m[i, j, k] = u + g if ws > 0.0 else u
 
 
 # ----------------------------------------------------------------------------- cells
@@ -547,13 +552,14 @@ class FLIP(FluidModel):
                       self.weights)
             blend = float(cfg.flip_blend)
             g_t = rot.T @ np.array([0.0, 0.0, self._gz()])
+            face_velocity(tuple(self.faces), tuple(self.wsum),
+                          (float(g_t[0] * dt), float(g_t[1] * dt), float(g_t[2] * dt)),
+                          tuple(self.old), blend > 0.0)
+            # defined after the projection: the faces next to fluid (and the walls); the ones
+            # a layer from them are extended (not left at P2G + gravity, which made the top
+            # layer fall where the surface lies on a cell centre), those farther with particle
+            # weight keep it (ballistic_faces)
             for a in range(3):
-                face_velocity(self.faces[a], self.wsum[a], float(g_t[a] * dt),
-                              self.old[a] if blend > 0.0 else NO_OLD)
-                # defined after the projection: the faces next to fluid (and the walls); the
-                # ones a layer from them are extended (not left at P2G + gravity, which made
-                # the top layer fall where the surface lies on a cell centre), those farther
-                # with particle weight keep it (ballistic_faces)
                 self.valid[a][...] = 0
             motion = Motion(rot.T @ tk.velocity, rot.T @ tk.omega)
             wall_faces(self.faces, grid, motion)

@@ -318,10 +318,14 @@ def p2g_slabs(parts, grid, bins, slabs, faces, wsum, weights):
     in parallel, then odd ones (module header)."""
     mom = (faces.u, faces.v, faces.w)
     ws = (wsum.u, wsum.v, wsum.w)
-    for a in range(3):
-        mom[a][:] = 0.0
-        ws[a][:] = 0.0
-    weights[:] = 0.0
+    # zeroed by x planes in one parallel loop (the u arrays have one plane more)
+    for i in nb.prange(faces.u.shape[0]):
+        for a in range(3):
+            if i < mom[a].shape[0]:
+                mom[a][i] = 0.0
+                ws[a][i] = 0.0
+        if i < weights.shape[0]:
+            weights[i] = 0.0
     p, vel, cmat = parts
     order = bins.order
     start = bins.start
