@@ -6,10 +6,10 @@
 # ACM TOG 34(4)) and an optional FLIP blend. Per substep dt (the only grid state kept between
 # substeps is the last q, the pressure solve's initial guess):
 #   1. a MAC grid on the tank's box at its current pose (tank axes, cells of about
-#      cfg.flip_cell_ratio particle spacings, sized to divide the box exactly); particles go to
-#      tank coordinates p = R^T (x - c), their world velocities to tank axes u = R^T v (the
-#      affine matrices live in tank axes: turned in the same pass, only when the tank turns,
-#      C = D^T C D)
+#      cfg.flip_cell_ratio particle spacings, sized to divide the box exactly); every pass
+#      reads the particles in tank coordinates p = R^T (x - c) and their world velocities in
+#      tank axes u = R^T v, computed from the world arrays as it goes (the affine matrices
+#      live in tank axes: turned only when the tank turns, C = D^T C D)
 #   2. P2G, trilinear weights w_ip, APIC: u_f = sum_p w_fp (u_p + C_p (x_f - x_p)) / sum w_fp
 #      (Jiang 2015, Eq. (9)), by slabs of x columns in parallel, each face's terms in one
 #      order set by the particles (transfers.py: the same bits on any number of threads)
@@ -65,7 +65,7 @@ from .base import FluidModel
 from .macgrid import Faces, Grid, Motion
 from .pressure import _theta, new_pressure, solve_pressure
 from .transfers import (Particles, Pose, Transfer, Walls, bin_slabs, g2p_advect, make_bins,
-                        p2g_slabs, to_tank)
+                        p2g_slabs, turn_affine)
 
 if TYPE_CHECKING:
     from .context import FluidContext
@@ -462,8 +462,6 @@ class FLIP(FluidModel):
         nx, ny, nz = (int(d) for d in dims)
         self.bins = make_bins(cap, nx)
         self.region = np.zeros((2, 3), np.int64)
-        self.p = np.zeros((cap, 3))      # [m, from grid.lo, tank axes]
-        self.u = np.zeros((cap, 3))      # [m/s, tank axes]
         # APIC affine velocity [1/s] in the tank axes of _affine_rot (tank -> world), kept
         # between substeps and turned only when the tank turns: a still tank costs no rotation
         self.cmat = np.zeros((cap, 3, 3))
@@ -507,18 +505,14 @@ class FLIP(FluidModel):
         return cfl * float(self.grid.h.min()) / speed
 
     def to_grid_frame(self, rot: np.ndarray, origin: np.ndarray, n: int) -> Pose:
-        """The first n particles into the grid's frame (self.p, self.u) at the pose (rot tank
-        -> world, origin [m, world] the grid's low corner), and their affine matrices into
-        its tank axes where the tank has turned since the last call (else untouched).
-        Returns the pose (G2P takes the particles back through it)."""
-        st = self.ctx.state
+        """The grid's pose (rot tank -> world, origin [m, world] the grid's low corner: the
+        passes read the particles through it), and the first n affine matrices into its tank
+        axes where the tank has turned since the last call (else untouched)."""
         last = self._affine_rot
-        turned = last is not None and not np.array_equal(rot, last)
-        d = last.T @ rot if turned else np.eye(3)
-        pose = Pose(rot, origin)
-        to_tank(st.pos, st.vel, n, pose, self.p, self.u, self.cmat, d, turned)
+        if last is not None and not np.array_equal(rot, last):
+            turn_affine(self.cmat, n, last.T @ rot)
         self._affine_rot = np.array(rot, dtype=np.float64)
-        return pose
+        return Pose(rot, origin)
 
     def region_box(self) -> np.ndarray:
         """The cells the face passes after the pressure solve cover [first, last per axis]:
@@ -546,10 +540,10 @@ class FLIP(FluidModel):
             self._affine_n = n
         with self.ctx.timer('transfer'):
             pose = self.to_grid_frame(rot, origin, n)
-            slabs = bin_slabs(self.p, n, grid, self.bins)
+            slabs = bin_slabs(st.pos, n, grid, pose, self.bins)
             box = self.region_box()
-            p2g_slabs((self.p, self.u, self.cmat), grid, self.bins, slabs, self.faces, self.wsum,
-                      self.weights)
+            p2g_slabs((st.pos, st.vel, self.cmat), grid, pose, self.bins, slabs, self.faces,
+                      self.wsum, self.weights)
             blend = float(cfg.flip_blend)
             g_t = rot.T @ np.array([0.0, 0.0, self._gz()])
             face_velocity(tuple(self.faces), tuple(self.wsum),
@@ -588,7 +582,7 @@ class FLIP(FluidModel):
                           (self.rho0 / dt, self.rho0))
             out = Particles(st.pos, st.vel, self.pressure_pa, self.rho)
             walls = Walls(st.radius, self.hi - self.lo, self.lo, motion.velocity, motion.omega)
-            g2p_advect(self.p, self.u, self.cmat, n, grid, tr, dt, pose, out, walls)
+            g2p_advect(self.cmat, n, grid, tr, dt, pose, out, walls)
         self.last_error = excess_density(self.phi, dens)
 
     def metrics(self) -> dict:

@@ -114,27 +114,38 @@ def _rotate_affine(cmat, q, r):
         cmat[q, a, 2] = r[0, a] * t02 + r[1, a] * t12 + r[2, a] * t22
 
 
+@nb.njit(cache=True, inline='always')
+def grid_point(x, q, rot, origin):
+    """Particle q's centre in the grid's frame, R^T (x - c) - lo [m] (x (cap, 3) [m, world];
+    rot tank -> world, origin the grid's low corner [m, world]). Every pass computes it from
+    the world positions instead of keeping a copy: the passes are bound by memory traffic."""
+    dx = x[q, 0] - origin[0]
+    dy = x[q, 1] - origin[1]
+    dz = x[q, 2] - origin[2]
+    return (rot[0, 0] * dx + rot[1, 0] * dy + rot[2, 0] * dz,
+            rot[0, 1] * dx + rot[1, 1] * dy + rot[2, 1] * dz,
+            rot[0, 2] * dx + rot[1, 2] * dy + rot[2, 2] * dz)
+
+
+@nb.njit(cache=True, inline='always')
+def grid_vector(v, q, rot):
+    """Particle q's velocity in tank axes, R^T v [m/s] (v (cap, 3) [m/s, world])."""
+    return (rot[0, 0] * v[q, 0] + rot[1, 0] * v[q, 1] + rot[2, 0] * v[q, 2],
+            rot[0, 1] * v[q, 0] + rot[1, 1] * v[q, 1] + rot[2, 1] * v[q, 2],
+            rot[0, 2] * v[q, 0] + rot[1, 2] * v[q, 1] + rot[2, 2] * v[q, 2])
+
+
 @nb.njit(cache=True, parallel=True)
-def to_tank(x, v, n, pose, p, u, cmat, d, turned):
-    """p = R^T (x - c) - lo and u = R^T v (the particles in the grid's frame); where the tank
-    has turned (``turned``), the affine matrices from the tank axes of the last pose to this
-    one's in the same pass, C = D^T C D (d = D = R_old^T R_new)."""
-    rot = pose.rot
-    origin = pose.origin
+def turn_affine(cmat, n, d):
+    """The first n affine matrices from the tank axes of the last pose to this one's, C = D^T
+    C D (d = D = R_old^T R_new)."""
     for q in nb.prange(n):
-        dx = x[q, 0] - origin[0]
-        dy = x[q, 1] - origin[1]
-        dz = x[q, 2] - origin[2]
-        for a in range(3):
-            p[q, a] = rot[0, a] * dx + rot[1, a] * dy + rot[2, a] * dz
-            u[q, a] = rot[0, a] * v[q, 0] + rot[1, a] * v[q, 1] + rot[2, a] * v[q, 2]
-        if turned:
-            _rotate_affine(cmat, q, d)
+        _rotate_affine(cmat, q, d)
 
 
 # ----------------------------------------------------------------------------- P2G
 @nb.njit(cache=True)
-def _count_block(b, p, n, grid, bins):
+def _count_block(b, x, n, grid, pose, bins):
     """_column_counts for block b (serial)."""
     col = bins.col
     hist = bins.hist
@@ -148,10 +159,12 @@ def _count_block(b, p, n, grid, bins):
         hist[b, c] = 0
     lx, ly, lz = nx, ny, nz
     ux, uy, uz = -1, -1, -1
+    rot, origin = pose
     for q in range(b * BIN_BLOCK, min(n, (b + 1) * BIN_BLOCK)):
-        c = min(max(int(p[q, 0] * ix), 0), nx - 1)
-        r = min(max(int(p[q, 1] * iy), 0), ny - 1)
-        t = min(max(int(p[q, 2] * iz), 0), nz - 1)
+        px, py, pz = grid_point(x, q, rot, origin)
+        c = min(max(int(px * ix), 0), nx - 1)
+        r = min(max(int(py * iy), 0), ny - 1)
+        t = min(max(int(pz * iz), 0), nz - 1)
         col[q] = c
         hist[b, c] += 1
         lx = min(lx, c)
@@ -170,11 +183,12 @@ def _count_block(b, p, n, grid, bins):
 
 
 @nb.njit(cache=True, parallel=True)
-def _column_counts(p, n, grid, bins):
+def _column_counts(x, n, grid, pose, bins):
     """Each particle's x column (bins.col) and, per block of BIN_BLOCK particles, the count in
     each column (bins.hist) and the first and last cell occupied per axis (bins.blockbox)."""
+    frame = (pose.rot, pose.origin)
     for b in nb.prange((n + BIN_BLOCK - 1) // BIN_BLOCK):
-        _count_block(b, p, n, grid, bins)
+        _count_block(b, x, n, grid, frame, bins)
 
 
 @nb.njit(cache=True, parallel=True)
@@ -192,17 +206,18 @@ def _scatter_columns(n, bins):
 
 
 @nb.njit(cache=True)
-def bin_slabs(p, n, grid, bins):
-    """Bin the first n particles (p [m, from grid.lo]) by x column into slabs and find the
-    cells they occupy (bins: Bins, filled; grid: Grid); returns the number of slabs (1 ..
-    SLABS). A stable counting sort by blocks: the same order on any number of threads."""
+def bin_slabs(x, n, grid, pose, bins):
+    """Bin the first n particles (x [m, world]; pose: the grid's, Pose) by x column of the grid
+    into slabs and find the cells they occupy (bins: Bins, filled; grid: Grid); returns the
+    number of slabs (1 .. SLABS). A stable counting sort by blocks: the same order on any
+    number of threads."""
     columns = grid.dims[0]
     blocks = (n + BIN_BLOCK - 1) // BIN_BLOCK
     hist = bins.hist
     count = bins.count
     start = bins.start
     box = bins.box
-    _column_counts(p, n, grid, bins)
+    _column_counts(x, n, grid, pose, bins)
     box[0, :] = grid.dims
     box[1, :] = -1
     for b in range(blocks):
@@ -280,9 +295,10 @@ def _weight(out, sx, sy, sz):
 
 @nb.njit(cache=True)
 def _p2g_slab(first, last, parts, grid, mom, wsum, weights):
-    """P2G of the particles order[first:last] (serial, in that order); parts (p, vel, cmat,
-    order); mom, wsum: the (u, v, w) face arrays; weights: the cell-centre weights."""
-    p, vel, cmat, order = parts
+    """P2G of the particles order[first:last] (serial, in that order); parts (x, v, cmat,
+    order, rot, origin): world positions and velocities, the grid's pose; mom, wsum: the (u,
+    v, w) face arrays; weights: the cell-centre weights."""
+    x, v, cmat, order, rot, origin = parts
     h = (grid.h[0], grid.h[1], grid.h[2])  # values: see macgrid.value_grad
     inv = (1.0 / h[0], 1.0 / h[1], 1.0 / h[2])
     dims = (grid.dims[0], grid.dims[1], grid.dims[2])
@@ -290,9 +306,8 @@ def _p2g_slab(first, last, parts, grid, mom, wsum, weights):
     wu, wv, ww = wsum
     for s in range(first, last):
         q = order[s]
-        px = p[q, 0]
-        py = p[q, 1]
-        pz = p[q, 2]
+        px, py, pz = grid_point(x, q, rot, origin)
+        ux, uy, uz = grid_vector(v, q, rot)
         sx, sy, sz = stencils(inv, dims, px, py, pz)
         # node i0's offset from the particle, whole-cell and centre staggers per axis
         wx = sx[0][0] * h[0] - px
@@ -302,20 +317,20 @@ def _p2g_slab(first, last, parts, grid, mom, wsum, weights):
         wz = sz[0][0] * h[2] - pz
         cz = (sz[1][0] + 0.5) * h[2] - pz
         _splat(mu, wu, sx[0], sy[1], sz[1], (wx, cy, cz, h[0], h[1], h[2]),
-               (vel[q, 0], cmat[q, 0, 0], cmat[q, 0, 1], cmat[q, 0, 2]))
+               (ux, cmat[q, 0, 0], cmat[q, 0, 1], cmat[q, 0, 2]))
         _splat(mv, wv, sx[1], sy[0], sz[1], (cx, wy, cz, h[0], h[1], h[2]),
-               (vel[q, 1], cmat[q, 1, 0], cmat[q, 1, 1], cmat[q, 1, 2]))
+               (uy, cmat[q, 1, 0], cmat[q, 1, 1], cmat[q, 1, 2]))
         _splat(mw, ww, sx[1], sy[1], sz[0], (cx, cy, wz, h[0], h[1], h[2]),
-               (vel[q, 2], cmat[q, 2, 0], cmat[q, 2, 1], cmat[q, 2, 2]))
+               (uz, cmat[q, 2, 0], cmat[q, 2, 1], cmat[q, 2, 2]))
         _weight(weights, sx[1], sy[1], sz[1])
 
 
 @nb.njit(cache=True, parallel=True)
-def p2g_slabs(parts, grid, bins, slabs, faces, wsum, weights):
+def p2g_slabs(parts, grid, pose, bins, slabs, faces, wsum, weights):
     """P2G of every binned particle: the faces' APIC momentum into ``faces`` and their weights
-    into ``wsum`` (Faces, zeroed here), the cell centres' weights into ``weights``; parts (p,
-    vel, cmat) [m from grid.lo, m/s, 1/s; tank axes]; bins, slabs: from bin_slabs. Even slabs
-    in parallel, then odd ones (module header)."""
+    into ``wsum`` (Faces, zeroed here), the cell centres' weights into ``weights``; parts (x,
+    v, cmat) [m, m/s world; 1/s tank axes]; pose: the grid's (Pose); bins, slabs: from
+    bin_slabs. Even slabs in parallel, then odd ones (module header)."""
     mom = (faces.u, faces.v, faces.w)
     ws = (wsum.u, wsum.v, wsum.w)
     # zeroed by x planes in one parallel loop (the u arrays have one plane more)
@@ -326,43 +341,65 @@ def p2g_slabs(parts, grid, bins, slabs, faces, wsum, weights):
                 ws[a][i] = 0.0
         if i < weights.shape[0]:
             weights[i] = 0.0
-    p, vel, cmat = parts
+    x, v, cmat = parts
+    rot = pose.rot
+    origin = pose.origin
     order = bins.order
     start = bins.start
     for phase in range(2):
         for t in nb.prange((slabs - phase + 1) // 2):
             s = 2 * t + phase
-            _p2g_slab(start[s], start[s + 1], (p, vel, cmat, order), grid, mom, ws, weights)
+            _p2g_slab(start[s], start[s + 1], (x, v, cmat, order, rot, origin), grid, mom, ws,
+                      weights)
 
 
 # ----------------------------------------------------------------------------- G2P
 @nb.njit(cache=True, inline='always')
-def _contain(p, u, q, r, walls):
-    """Particle q (centre p [m, grid frame], velocity u [m/s, tank axes]) into the box, r [m]
-    from each wall, and its velocity into a wall it was pushed onto, relative to the wall, removed
-    (walls: (size, lo, velocity, omega) as Walls)."""
+def _contain(p, u, r, walls):
+    """A centre p (3-tuple [m, grid frame]) with velocity u (3-tuple [m/s, tank axes]) into
+    the box, r [m] from each wall, its velocity into a wall it was pushed onto, relative to the
+    wall, removed (walls: (size, lo, velocity, omega) as Walls). Returns (p, u)."""
     size, lo, vel, om = walls
+    px, py, pz = p
+    ux, uy, uz = u
     for a in range(3):
-        x = p[q, a]
+        x = px if a == 0 else (py if a == 1 else pz)
         if x >= r and x <= size[a] - r:
             continue
         inward = 1.0 if x < r else -1.0
-        p[q, a] = r if x < r else size[a] - r
+        x = r if x < r else size[a] - r
+        if a == 0:
+            px = x
+        elif a == 1:
+            py = x
+        else:
+            pz = x
         # the wall's velocity at the particle, v + omega x (p + lo), component a
-        b = (a + 1) % 3
-        c = (a + 2) % 3
-        wall = vel[a] + om[b] * (p[q, c] + lo[c]) - om[c] * (p[q, b] + lo[b])
-        if (u[q, a] - wall) * inward < 0.0:
-            u[q, a] = wall
+        cx = px + lo[0]
+        cy = py + lo[1]
+        cz = pz + lo[2]
+        if a == 0:
+            wall = vel[0] + om[1] * cz - om[2] * cy
+            if (ux - wall) * inward < 0.0:
+                ux = wall
+        elif a == 1:
+            wall = vel[1] + om[2] * cx - om[0] * cz
+            if (uy - wall) * inward < 0.0:
+                uy = wall
+        else:
+            wall = vel[2] + om[0] * cy - om[1] * cx
+            if (uz - wall) * inward < 0.0:
+                uz = wall
+    return (px, py, pz), (ux, uy, uz)
 
 
 @nb.njit(cache=True)
-def _g2p_block(first, last, parts, fields, cells, pose, out, dt, walls):
-    """g2p_advect for the particles first .. last - 1 (serial); parts (p, u, cmat); fields
-    (h, dims, new, old, blend): the cell sizes and counts, the (u, v, w) face arrays after and
-    before the projection, the FLIP fraction; cells (q, dens, q to Pa, dens to kg/m^3); pose
-    (rot, origin); out (x, v, pressure, rho); walls (radius, size, lo, velocity, omega)."""
-    p, u, cmat = parts
+def _g2p_block(first, last, cmat, fields, cells, pose, out, dt, walls):
+    """g2p_advect for the particles first .. last - 1 (serial); fields (h, dims, new, old,
+    blend): the cell sizes and counts, the (u, v, w) face arrays after and before the
+    projection, the FLIP fraction; cells (q, dens, q to Pa, dens to kg/m^3); pose (rot,
+    origin); out (x, v, pressure, rho), x and v read first; walls (radius, size, lo,
+    velocity, omega)."""
     hs, ds, new, old, blend = fields
     nu, nv, nw = new
     ou, ov, ow = old
@@ -377,28 +414,28 @@ def _g2p_block(first, last, parts, fields, cells, pose, out, dt, walls):
     r20, r21, r22 = rot[2, 0], rot[2, 1], rot[2, 2]
     o0, o1, o2 = origin[0], origin[1], origin[2]
     nx, ny, nz = dims
+    box = (walls[1], walls[2], walls[3], walls[4])
     for q in range(first, last):
-        px = p[q, 0]
-        py = p[q, 1]
-        pz = p[q, 2]
+        px, py, pz = grid_point(x, q, rot, origin)
         sx, sy, sz = stencils(inv, dims, px, py, pz)
         ux, gux, guy, guz = value_grad(nu, sx[0], sy[1], sz[1], inv)
         uy, gvx, gvy, gvz = value_grad(nv, sx[1], sy[0], sz[1], inv)
         uz, gwx, gwy, gwz = value_grad(nw, sx[1], sy[1], sz[0], inv)
         if blend > 0.0:
+            vx, vy, vz = grid_vector(v, q, rot)
             pu = value(ou, sx[0], sy[1], sz[1])
             pv = value(ov, sx[1], sy[0], sz[1])
             pw = value(ow, sx[1], sy[1], sz[0])
-            u[q, 0] = blend * (u[q, 0] + ux - pu) + (1.0 - blend) * ux
-            u[q, 1] = blend * (u[q, 1] + uy - pv) + (1.0 - blend) * uy
-            u[q, 2] = blend * (u[q, 2] + uz - pw) + (1.0 - blend) * uz
+            vx = blend * (vx + ux - pu) + (1.0 - blend) * ux
+            vy = blend * (vy + uy - pv) + (1.0 - blend) * uy
+            vz = blend * (vz + uz - pw) + (1.0 - blend) * uz
             for a in range(3):
                 for b in range(3):
                     cmat[q, a, b] = 0.0
         else:
-            u[q, 0] = ux
-            u[q, 1] = uy
-            u[q, 2] = uz
+            vx = ux
+            vy = uy
+            vz = uz
             cmat[q, 0, 0] = gux
             cmat[q, 0, 1] = guy
             cmat[q, 0, 2] = guz
@@ -413,16 +450,10 @@ def _g2p_block(first, last, parts, fields, cells, pose, out, dt, walls):
         my = py + 0.5 * dt * uy
         mz = pz + 0.5 * dt * uz
         ux, uy, uz = velocity(nu, nv, nw, inv, dims, mx, my, mz)
-        px = px + dt * ux
-        py = py + dt * uy
-        pz = pz + dt * uz
-        p[q, 0] = px
-        p[q, 1] = py
-        p[q, 2] = pz
-        _contain(p, u, q, walls[0][q], (walls[1], walls[2], walls[3], walls[4]))
-        px = p[q, 0]
-        py = p[q, 1]
-        pz = p[q, 2]
+        pos, vel = _contain((px + dt * ux, py + dt * uy, pz + dt * uz), (vx, vy, vz),
+                            walls[0][q], box)
+        px, py, pz = pos
+        vx, vy, vz = vel
         i = min(max(int(px * inv[0]), 0), nx - 1)
         j = min(max(int(py * inv[1]), 0), ny - 1)
         k = min(max(int(pz * inv[2]), 0), nz - 1)
@@ -431,21 +462,18 @@ def _g2p_block(first, last, parts, fields, cells, pose, out, dt, walls):
         x[q, 0] = o0 + r00 * px + r01 * py + r02 * pz
         x[q, 1] = o1 + r10 * px + r11 * py + r12 * pz
         x[q, 2] = o2 + r20 * px + r21 * py + r22 * pz
-        vx = u[q, 0]
-        vy = u[q, 1]
-        vz = u[q, 2]
         v[q, 0] = r00 * vx + r01 * vy + r02 * vz
         v[q, 1] = r10 * vx + r11 * vy + r12 * vz
         v[q, 2] = r20 * vx + r21 * vy + r22 * vz
 
 
 @nb.njit(cache=True, parallel=True)
-def g2p_advect(p, u, cmat, n, grid, tr, dt, pose, out, walls):
-    """G2P (APIC or FLIP blend) into u and cmat, p advanced by RK2 through tr.new and kept
-    inside the box (walls: Walls), then the particles back to the world (out: Particles; cmat
-    stays in tank axes).
+def g2p_advect(cmat, n, grid, tr, dt, pose, out, walls):
+    """G2P (APIC or FLIP blend) into the particles' velocity and cmat, then their centres
+    advanced by RK2 through tr.new and kept inside the box (walls: Walls); out (Particles)
+    holds the world positions and velocities on entry (read in the grid's frame at ``pose``)
+    and on return; cmat (cap, 3, 3) [1/s] stays in tank axes.
 
-    p (cap, 3) [m, from grid.lo], u (cap, 3) [m/s], cmat (cap, 3, 3) [1/s], tank axes in.
     Blocks of BLOCK particles in parallel: a particle's result is its own (same bits on any
     number of threads); the loop body lives in _g2p_block because a parallel loop around it
     took Numba minutes to compile.
@@ -461,5 +489,5 @@ def g2p_advect(p, u, cmat, n, grid, tr, dt, pose, out, walls):
     dest = (out.x, out.v, out.pressure, out.rho)
     box = (walls.radius, walls.size, walls.lo, walls.velocity, walls.omega)
     for b in nb.prange((n + BLOCK - 1) // BLOCK):
-        _g2p_block(b * BLOCK, min(n, (b + 1) * BLOCK), (p, u, cmat), (h, dims, new, old, blend),
+        _g2p_block(b * BLOCK, min(n, (b + 1) * BLOCK), cmat, (h, dims, new, old, blend),
                    cells, frame, dest, dt, box)
