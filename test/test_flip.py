@@ -26,7 +26,7 @@ def test_flip_sloshing_period_and_damping():
 
 
 def test_flip_still_water_stays_still_and_keeps_its_volume():
-    """Still water (small cube, 1,000 particles) after 4 s: kinetic energy below 1e-4 m g H
+    """Still water (small cube, 500 particles) after 4 s: kinetic energy below 1e-4 m g H
     (the pbf limit of test_fluids), the mean height within 0.5 mm, cells at rest density."""
     sim = Simulator(scene='tilt', **SMALL)
     n = sim.state.n
