@@ -19,10 +19,11 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
+from ..cellgrid import counting_sort
 from .macgrid import Faces, stencils, value, value_grad, velocity
 
 BLOCK = 256   # particles a parallel task takes in the particle passes
-BIN_BLOCK = 4096  # particles a parallel task bins (fixed: the order is the same on any threads)
+BIN_BLOCK = 4096  # particles a parallel task takes in the binning pass
 SLABS = 16    # P2G slabs at most (fewer where the particles fill fewer columns)
 
 
@@ -38,15 +39,15 @@ class Bins(NamedTuple):
     """The particles by slab: order (cap,) int64 particle indices, slab by slab; start
     (SLABS + 1,) int64 each slab's first position in order; box (2, 3) int64 the first and
     last cell the particles occupy per axis. Scratch: col (cap,) int64 each particle's x
-    column; count (columns + 1,) int64; hist (blocks, columns) int64 and blockbox (blocks, 6)
-    int64 per block of BIN_BLOCK particles (blocks = cap / BIN_BLOCK rounded up)."""
+    column; cstart (columns + 2,) int64 each column's first position in order (with a
+    sentinel, cellgrid.counting_sort's); blockbox (blocks, 6) int64 per block of BIN_BLOCK
+    particles (blocks = cap / BIN_BLOCK rounded up)."""
 
     order: np.ndarray
     start: np.ndarray
     box: np.ndarray
     col: np.ndarray
-    count: np.ndarray
-    hist: np.ndarray
+    cstart: np.ndarray
     blockbox: np.ndarray
 
 
@@ -55,8 +56,7 @@ def make_bins(capacity: int, columns: int) -> Bins:
     blocks = max(1, -(-capacity // BIN_BLOCK))
     return Bins(np.zeros(capacity, np.int64), np.zeros(SLABS + 1, np.int64),
                 np.zeros((2, 3), np.int64), np.zeros(capacity, np.int64),
-                np.zeros(columns + 1, np.int64), np.zeros((blocks, columns), np.int64),
-                np.zeros((blocks, 6), np.int64))
+                np.zeros(columns + 2, np.int64), np.zeros((blocks, 6), np.int64))
 
 
 class Transfer(NamedTuple):
@@ -145,18 +145,16 @@ def turn_affine(cmat, n, d):
 
 # ----------------------------------------------------------------------------- P2G
 @nb.njit(cache=True)
-def _count_block(b, x, n, grid, pose, bins):
-    """_column_counts for block b (serial)."""
-    col = bins.col
-    hist = bins.hist
-    nx = grid.dims[0]
-    ny = grid.dims[1]
-    nz = grid.dims[2]
-    ix = 1.0 / grid.h[0]
-    iy = 1.0 / grid.h[1]
-    iz = 1.0 / grid.h[2]
-    for c in range(nx):
-        hist[b, c] = 0
+def _count_block(b, x, n, cells, pose, out):
+    """_columns for block b (serial); cells (dims, h) the grid's; out (col, blockbox)."""
+    col, box = out
+    dims, h = cells
+    nx = dims[0]
+    ny = dims[1]
+    nz = dims[2]
+    ix = 1.0 / h[0]
+    iy = 1.0 / h[1]
+    iz = 1.0 / h[2]
     lx, ly, lz = nx, ny, nz
     ux, uy, uz = -1, -1, -1
     rot, origin = pose
@@ -166,14 +164,12 @@ def _count_block(b, x, n, grid, pose, bins):
         r = min(max(int(py * iy), 0), ny - 1)
         t = min(max(int(pz * iz), 0), nz - 1)
         col[q] = c
-        hist[b, c] += 1
         lx = min(lx, c)
         ly = min(ly, r)
         lz = min(lz, t)
         ux = max(ux, c)
         uy = max(uy, r)
         uz = max(uz, t)
-    box = bins.blockbox
     box[b, 0] = lx
     box[b, 1] = ly
     box[b, 2] = lz
@@ -183,56 +179,36 @@ def _count_block(b, x, n, grid, pose, bins):
 
 
 @nb.njit(cache=True, parallel=True)
-def _column_counts(x, n, grid, pose, bins):
-    """Each particle's x column (bins.col) and, per block of BIN_BLOCK particles, the count in
-    each column (bins.hist) and the first and last cell occupied per axis (bins.blockbox)."""
+def _columns(x, n, grid, pose, bins):
+    """Each particle's x column (bins.col) and, per block of BIN_BLOCK particles, the first and
+    last cell occupied per axis (bins.blockbox)."""
+    # plain arrays and tuples of them: a parallel loop takes no named tuples
     frame = (pose.rot, pose.origin)
+    cells = (grid.dims, grid.h)
+    out = (bins.col, bins.blockbox)
     for b in nb.prange((n + BIN_BLOCK - 1) // BIN_BLOCK):
-        _count_block(b, x, n, grid, frame, bins)
-
-
-@nb.njit(cache=True, parallel=True)
-def _scatter_columns(n, bins):
-    """order: the particles by column, then by index (hist holds each block's first position
-    in order per column on entry; it is advanced)."""
-    col = bins.col
-    hist = bins.hist
-    order = bins.order
-    for b in nb.prange((n + BIN_BLOCK - 1) // BIN_BLOCK):
-        for q in range(b * BIN_BLOCK, min(n, (b + 1) * BIN_BLOCK)):
-            c = col[q]
-            order[hist[b, c]] = q
-            hist[b, c] += 1
+        _count_block(b, x, n, cells, frame, out)
 
 
 @nb.njit(cache=True)
 def bin_slabs(x, n, grid, pose, bins):
     """Bin the first n particles (x [m, world]; pose: the grid's, Pose) by x column of the grid
     into slabs and find the cells they occupy (bins: Bins, filled; grid: Grid); returns the
-    number of slabs (1 .. SLABS). A stable counting sort by blocks: the same order on any
-    number of threads."""
+    number of slabs (1 .. SLABS). The order is the stable counting sort's (by column, then by
+    index): the same on any number of threads."""
     columns = grid.dims[0]
     blocks = (n + BIN_BLOCK - 1) // BIN_BLOCK
-    hist = bins.hist
-    count = bins.count
+    count = bins.cstart
     start = bins.start
     box = bins.box
-    _column_counts(x, n, grid, pose, bins)
+    _columns(x, n, grid, pose, bins)
+    counting_sort(bins.col[:n], columns, count, bins.order)
     box[0, :] = grid.dims
     box[1, :] = -1
     for b in range(blocks):
         for a in range(3):
             box[0, a] = min(box[0, a], bins.blockbox[b, a])
             box[1, a] = max(box[1, a], bins.blockbox[b, 3 + a])
-    # each column's count, and each block's first position in order per column
-    at = 0
-    for c in range(columns):
-        count[c] = at
-        for b in range(blocks):
-            k = hist[b, c]
-            hist[b, c] = at
-            at += k
-    count[columns] = at
     # slabs aimed at: as many as the occupied columns allow at two each, up to SLABS, in fours
     # (two threads then split each phase's slabs evenly)
     aim = min(SLABS, (box[1, 0] - box[0, 0] + 1) // 2)
@@ -242,7 +218,7 @@ def bin_slabs(x, n, grid, pose, bins):
     slabs = 0
     first = 0
     start[0] = 0
-    for c in range(columns):
+    for c in range(columns):  # count[c + 1]: the particles in columns 0 .. c
         if count[c + 1] * aim >= (slabs + 1) * n and c + 1 - first >= 2 and slabs + 1 < aim:
             slabs += 1
             start[slabs] = count[c + 1]
@@ -251,7 +227,6 @@ def bin_slabs(x, n, grid, pose, bins):
         slabs -= 1
     slabs += 1
     start[slabs] = n
-    _scatter_columns(n, bins)
     return slabs
 
 
