@@ -3,12 +3,13 @@ advection."""
 
 # P2G in parallel with the same bits on any number of threads (Jiang et al. 2015, Eq. (9):
 # u_f = sum_p w_fp (u_p + C_p (x_f - x_p)) / sum_p w_fp). The particles are binned by their
-# cell's x column into slabs of whole columns, at least two wide, cut where each holds about
-# n / SLABS particles. A particle touches the nodes of its own column and of the one either
-# side, so slabs two apart write disjoint nodes: the even slabs scatter in parallel, then the
-# odd ones. Within a slab the particles go in their bin order (by column, then by index), so
-# every face sums its terms in one fixed order, set by the particles alone. SLABS is a
-# constant, not the thread count, for that reason.
+# cell's x column into slabs of whole columns, at least two wide, cut by particle count (as
+# many slabs as the occupied columns allow at two each, up to SLABS, in fours so that two
+# threads split each phase evenly). A particle touches the nodes of its own column and of the
+# one either side, so slabs two apart write disjoint nodes: the even slabs scatter in
+# parallel, then the odd ones. Within a slab the particles go in their bin order (by column,
+# then by index), so every face sums its terms in one fixed order, set by the particles
+# alone. SLABS is a constant, not the thread count, for that reason.
 #
 # G2P is a particle's own: blocks of BLOCK particles in parallel.
 
