@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -150,3 +152,22 @@ def test_flip_droplets_above_still_water_fall():
         sim.step()
     assert sim.state.pos[n0:n0 + 4, 2].max() < top + 0.05
     assert np.abs(sim.state.vel[:sim.state.n]).max() < 3.0
+
+
+def test_flip_face_region_covers_what_g2p_can_read():
+    """The face passes' region is the particles' cells plus 4 at the default CFL number 2,
+    wider above it (the RK2 midpoint reaches ceil(cfl / 2) cells), the whole grid without a
+    CFL limit."""
+    sim = Simulator(scene='dam_break')
+    sim.run(0.05)
+    fl = sim.fluid
+    box = fl.bins.box.copy()
+    dims = fl.grid.dims
+    for cfl, margin in ((2.0, 4), (5.0, 6)):
+        sim.set_live(dataclasses.replace(sim.cfg, flip_cfl=cfl))
+        region = fl.region_box()
+        assert np.array_equal(region[1], np.minimum(box[1] + margin, dims - 1)), cfl
+        assert np.array_equal(region[0], np.maximum(box[0] - margin, 0)), cfl
+    sim.set_live(dataclasses.replace(sim.cfg, flip_cfl=0.0))
+    region = fl.region_box()
+    assert np.array_equal(region[0], [0, 0, 0]) and np.array_equal(region[1], dims - 1)

@@ -71,11 +71,11 @@ if TYPE_CHECKING:
     from .context import FluidContext
 
 EXTRAPOLATE_LAYERS = 2  # face layers the velocity is extended into the air
-# Cells beyond the particles' own that the face passes after the pressure solve cover. G2P
-# reads the nodes next to a particle's cell and, at the RK2 midpoint, at most a cell further
-# (the CFL number 2); each extension layer reads one layer beyond the one it writes. Faces
-# further out keep their P2G value and are never read.
-REGION_MARGIN = EXTRAPOLATE_LAYERS + 2
+# Cells beyond the particles' own that the face passes after the pressure solve cover
+# (region_box): G2P reads the nodes next to a particle's cell and, at the RK2 midpoint, up to
+# ceil(flip_cfl / 2) cells further (1 at the default 2); each extension layer reads one layer
+# beyond the one it writes. Faces further out keep their P2G value and are never read.
+REGION_MARGIN = EXTRAPOLATE_LAYERS + 2  # at flip_cfl 2
 # Cells below which the grid passes (level set, drift target, extrapolation) run on one
 # thread: on a small grid the second thread's wake-up after the serial pressure solve and
 # P2G costs more than its half of the work (same bits either way).
@@ -516,15 +516,19 @@ class FLIP(FluidModel):
 
     def region_box(self) -> np.ndarray:
         """The cells the face passes after the pressure solve cover [first, last per axis]:
-        the particles' cells (bins.box) and REGION_MARGIN more each way, within the grid."""
+        the particles' cells (bins.box) and a margin more each way (REGION_MARGIN at the
+        default CFL number, more above it), within the grid; the whole grid without a CFL
+        limit or without particles."""
         dims = self.grid.dims
         box = self.bins.box
-        if box[1, 0] < 0:  # no particles
+        cfl = self.ctx.cfg.flip_cfl
+        if box[1, 0] < 0 or cfl <= 0.0:
             self.region[0] = 0
             self.region[1] = dims - 1
         else:
-            np.maximum(box[0] - REGION_MARGIN, 0, out=self.region[0])
-            np.minimum(box[1] + REGION_MARGIN, dims - 1, out=self.region[1])
+            margin = REGION_MARGIN + max(0, math.ceil(cfl / 2.0) - 1)
+            np.maximum(box[0] - margin, 0, out=self.region[0])
+            np.minimum(box[1] + margin, dims - 1, out=self.region[1])
         return self.region
 
     def _substep(self, dt: float) -> None:
