@@ -50,20 +50,10 @@ def _stamp(msg) -> int:
     return ma.ns_from_time(msg.header.stamp)
 
 
-@pytest.mark.parametrize('rate', [1.0, 4.0])
-def test_replay_delivers_everything_in_order_on_time(ros, domain, bag, rate):
-    """Poses and clouds all arrive, in order, 90 % within TIMING_TOLERANCE of t / rate."""
-    got: dict[str, list[tuple[float, object]]] = {'/tank/pose': [], '/particles': [],
-                                                  '/clock': []}
-    qos = QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE)
-    for topic, cls in (('/tank/pose', PoseStamped), ('/particles', PointCloud2)):
-        ros.node.create_subscription(cls, topic, lambda m, box=got[topic]: box.append(
-            (time.monotonic(), m)), qos)
-    ros.node.create_subscription(Clock, '/clock', lambda m: got['/clock'].append(
-        (time.monotonic(), m)), qos_profile_sensor_data)
-    out = run_replay(ros, domain, bag, '--rate', str(rate), '--topics', '/tank/pose',
-                     'particles', '--clock', '--wait-for-subscribers', '20')
-    assert 'replay: 240 messages published' in out
+def _pacing(bag, got, rate) -> list[str]:
+    """What is off in one replay's timing (empty: on time); asserts that every pose and cloud
+    arrived, in order."""
+    late = []
     for topic in ('/tank/pose', '/particles'):
         recorded = _recorded(bag, topic)
         arrivals = got[topic]
@@ -76,11 +66,45 @@ def test_replay_delivers_everything_in_order_on_time(ros, domain, bag, rate):
         p90, worst = errors[int(0.9 * (len(errors) - 1))], errors[-1]
         print(f'{topic} rate {rate}: median error {statistics.median(offsets) * 1e3:.1f} ms, '
               f'90th percentile {p90 * 1e3:.1f} ms, worst {worst * 1e3:.1f} ms')
-        # Pacing: 9 in 10 messages within the tolerance of their time. A single message may
-        # arrive later when this shared machine stalls a process (250 ms seen under load);
-        # a pacing error (rate ignored, drift) moves most of them by far more.
-        assert p90 <= TIMING_TOLERANCE, f'{topic}: {p90 * 1e3:.1f} ms late or early (p90)'
-        assert worst <= STALL_TOLERANCE, f'{topic}: {worst * 1e3:.1f} ms late or early'
+        # Pacing: 9 in 10 messages within the tolerance of their time, none beyond the stall
+        # tolerance; a pacing error (rate ignored, drift) moves most of them by far more.
+        if p90 > TIMING_TOLERANCE:
+            late.append(f'{topic}: {p90 * 1e3:.1f} ms late or early (p90)')
+        if worst > STALL_TOLERANCE:
+            late.append(f'{topic}: {worst * 1e3:.1f} ms late or early')
+    return late
+
+
+@pytest.mark.parametrize('rate', [1.0, 4.0])
+def test_replay_delivers_everything_in_order_on_time(ros, domain, bag, rate):
+    """Poses and clouds all arrive, in order, 90 % within TIMING_TOLERANCE of t / rate, in one
+    of up to three replays (a replay that stalls is played again)."""
+    got: dict[str, list[tuple[float, object]]] = {'/tank/pose': [], '/particles': [],
+                                                  '/clock': []}
+    qos = QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE)
+    for topic, cls in (('/tank/pose', PoseStamped), ('/particles', PointCloud2)):
+        ros.node.create_subscription(cls, topic, lambda m, box=got[topic]: box.append(
+            (time.monotonic(), m)), qos)
+    ros.node.create_subscription(Clock, '/clock', lambda m: got['/clock'].append(
+        (time.monotonic(), m)), qos_profile_sensor_data)
+    # On this shared host a replay stalls now and then for ~250 ms a few messages after its
+    # start (seen: poses 2-14 of 120 all late, by up to 254 ms, in 1 of ~6 runs; the
+    # middleware's reception times show it too, so it is not this client's executor). Such a
+    # stall is the host's, not the pacing's: a replay that shows one is played again. A
+    # pacing error repeats every time.
+    tries = []
+    for _ in range(3):
+        for box in got.values():
+            box.clear()
+        out = run_replay(ros, domain, bag, '--rate', str(rate), '--topics', '/tank/pose',
+                         'particles', '--clock', '--wait-for-subscribers', '20')
+        assert 'replay: 240 messages published' in out
+        late = _pacing(bag, got, rate)
+        if not late:
+            break
+        tries.append('; '.join(late))
+    else:
+        raise AssertionError('late in every replay: ' + ' | '.join(tries))
     # /clock from bag time: monotonic, spanning the bag, at about 100 Hz of wall time.
     clocks = [ma.ns_from_time(m.clock) for _, m in got['/clock']]
     assert clocks == sorted(clocks) and clocks[-1] >= 1.9e9
