@@ -127,3 +127,23 @@ def test_a_ball_bag_from_before_spin_is_refused_with_the_reason(tmp_path):
     dump_metadata(bag, meta)
     with pytest.raises(ResimError, match='when balls had no spin'):
         resim(bag)
+
+
+def test_a_recording_cut_between_a_step_and_its_cloud_resims_with_nothing_skipped(tmp_path):
+    """Ctrl-C can stop the node after a tick's step and before its cloud: the end event says
+    so (cut) and resim looks for no cloud at that step, instead of counting a dropped one."""
+    from water_tank_sim.bags.record import HeadlessRecorder
+    from water_tank_sim.config import make_config
+    from water_tank_sim.simulator import Simulator
+
+    sim = Simulator(make_config({'scene': 'cube_drop', 'block': (2.0, 2.0, 2.0)}))
+    rec = HeadlessRecorder(sim, tmp_path / 'cut')
+    for _ in range(5):
+        sim.step()
+        rec.after_tick()
+    sim.step()
+    rec.recording.after_step()  # the stop comes here: a step, no cloud
+    rec.close()
+    report = resim(tmp_path / 'cut')
+    assert report.ok and report.complete, report.summary()
+    assert report.compared >= 5 and report.skipped == 0 and report.steps == 6

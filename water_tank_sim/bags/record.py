@@ -172,6 +172,7 @@ class Recording:
         self.counts = {key: 0 for key in INPUT_KINDS}
         self.node_options = dict(node_options)
         self._fresh_step = True
+        self._step_without_cloud = False  # the last step's cloud not recorded yet
         self.closed = False
         self.bg.put(names[CONFIG.key], 0, _string_cdr(text), critical=True)
 
@@ -220,6 +221,7 @@ class Recording:
         """One sim.step() was done."""
         self.clock.step()
         self._fresh_step = True
+        self._step_without_cloud = True
 
     def output(self, key: str, msg: Any) -> bool:
         """An output message at the current bag time; False if it was dropped."""
@@ -230,6 +232,7 @@ class Recording:
             if not self._fresh_step:
                 self.event('publish')  # published without a step (paused, after inputs)
             self._fresh_step = False
+            self._step_without_cloud = False
         return self.bg.put(topic, self.clock.now_ns(), msg, _size_hint(msg))
 
     def stats(self) -> dict[str, Any]:
@@ -250,7 +253,9 @@ class Recording:
         if self.closed:
             return
         if self.bg.error is None:
-            self.event('end', dropped=self.bg.dropped)
+            # cut: the stop came between the last step and its cloud (Ctrl-C mid-tick), so
+            # that step has no output moment; resim then does not look for one
+            self.event('end', dropped=self.bg.dropped, cut=self._step_without_cloud)
         self.closed = True
         self.bg.close()
 

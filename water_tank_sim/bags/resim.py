@@ -186,7 +186,10 @@ class _Run:
         self.clouds = clouds
         self.report = report
         self.max_report = max_report
-        self.end_step = next((e['step'] for e in events if e['kind'] == 'end'), None)
+        end = next((e for e in events if e['kind'] == 'end'), None)
+        self.end_step = end['step'] if end is not None else None
+        # the recording stopped between its last step and that step's cloud (Ctrl-C mid-tick)
+        self.end_cut = bool(end is not None and end.get('cut'))
         report.complete = self.end_step is not None
         self.queue = collections.deque(e for e in events if e['kind'] != 'end')
         self.rec = None
@@ -212,6 +215,8 @@ class _Run:
             self.sim.step()
             self.clock.step()
             self.report.steps += 1
+            if self.end_cut and self.clock.steps == self.end_step:
+                continue  # no output moment: the stop came before its cloud
             self.moment()
             if self.rec is not None:
                 self.rec.after_tick()
