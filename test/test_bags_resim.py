@@ -70,6 +70,17 @@ def test_a_bag_without_configuration_is_refused(tmp_path):
         resim(tmp_path / 'other')
 
 
+def _mark_format(bag, fmt: str, scene: str | None = None) -> None:
+    """Rewrite a bag's recorded payload as an older format would have it (and its scene)."""
+    meta = load_metadata(bag / 'metadata.yaml')
+    payload = json.loads(meta['custom_data'][CUSTOM_DATA_KEY])
+    payload['format'] = fmt
+    if scene is not None:
+        payload['scene'] = payload['config']['scene'] = scene
+    meta['custom_data'][CUSTOM_DATA_KEY] = json.dumps(payload)
+    dump_metadata(bag, meta)
+
+
 def test_a_format_1_bag_resims_under_its_scenes_new_names(tmp_path):
     """Bags of format 1 named pbf's scenes without a suffix (`tilt` was today's `tilt_pbf`):
     resim maps the name and reproduces the run byte for byte (unmapped, `tilt` would be flip);
@@ -81,12 +92,7 @@ def test_a_format_1_bag_resims_under_its_scenes_new_names(tmp_path):
     bag = tmp_path / 'old'
     assert cli.main(['run', '--scene', 'tilt_pbf', '--duration', '0.25', '--set',
                      'radius=0.05', '--bag', str(bag)]) == 0
-    meta = load_metadata(bag / 'metadata.yaml')
-    payload = json.loads(meta['custom_data'][CUSTOM_DATA_KEY])
-    payload['format'] = FORMAT_1
-    payload['scene'] = payload['config']['scene'] = 'tilt'
-    meta['custom_data'][CUSTOM_DATA_KEY] = json.dumps(payload)
-    dump_metadata(bag, meta)
+    _mark_format(bag, FORMAT_1, scene='tilt')
     report = resim(bag)
     assert report.ok and report.compared == 15, report.summary()
     with pytest.raises(ConfigError, match="'tilt_flip' is now called 'tilt'"):
@@ -102,11 +108,7 @@ def test_a_flip_bag_from_before_the_parallel_transfers_is_refused_with_the_reaso
     assert cli.main(['run', '--scene', 'tilt', '--duration', '0.1', '--set', 'radius=0.05',
                      '--bag', str(bag)]) == 0
     assert resim(bag).ok
-    meta = load_metadata(bag / 'metadata.yaml')
-    payload = json.loads(meta['custom_data'][CUSTOM_DATA_KEY])
-    payload['format'] = FORMAT_3
-    meta['custom_data'][CUSTOM_DATA_KEY] = json.dumps(payload)
-    dump_metadata(bag, meta)
+    _mark_format(bag, FORMAT_3)
     with pytest.raises(ResimError, match="before flip's particle-to-grid transfer"):
         resim(bag)
 
@@ -120,11 +122,7 @@ def test_a_ball_bag_from_before_spin_is_refused_with_the_reason(tmp_path):
     assert cli.main(['run', '--scene', 'cube_drop', '--duration', '0.1', '--set',
                      'block=[2,2,2]', '--bag', str(bag)]) == 0
     assert resim(bag).ok
-    meta = load_metadata(bag / 'metadata.yaml')
-    payload = json.loads(meta['custom_data'][CUSTOM_DATA_KEY])
-    payload['format'] = FORMAT_2
-    meta['custom_data'][CUSTOM_DATA_KEY] = json.dumps(payload)
-    dump_metadata(bag, meta)
+    _mark_format(bag, FORMAT_2)
     with pytest.raises(ResimError, match='when balls had no spin'):
         resim(bag)
 
